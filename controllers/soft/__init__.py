@@ -1,0 +1,1 @@
+"""The soft arm's kinematics and learning: PCC model, Jacobian, IK, tendons, bellows, networks."""

@@ -1,0 +1,1 @@
+"""The runtime that owns hardware and time: rigs, simulated twins, loops, store, API, CLI."""

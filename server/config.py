@@ -1,0 +1,101 @@
+"""The one configuration: packaged TOML defaults, a user file over them, environment over both.
+
+Every number with a physical meaning (coil geometry, limits, gains, rates) lives in the TOML files
+of ``server/defaults/`` — one file per concern (``magnetic.toml``, ``soft.toml``, ``server.toml``) —
+and nowhere else. A user file (``--config FILE``) may override any subset of keys; the
+environment overrides single keys as ``SOFTMAG__<section>__<key>=<TOML value>``, e.g.
+``SOFTMAG__server__port=8123`` or ``SOFTMAG__magnetic__control__fea__kp=20.0``.
+
+The merged tree is a plain ``dict``; each subsystem turns its own section into frozen dataclasses
+(``controllers`` never reads files itself).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import tomllib
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+ENV_PREFIX = "SOFTMAG__"
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that cannot be used, with the reason."""
+
+
+def _defaults() -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    folder = resources.files("server") / "defaults"
+    for entry in sorted(folder.iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            try:
+                tree[entry.name.removesuffix(".toml")] = tomllib.loads(entry.read_text("utf-8"))
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"packaged defaults {entry.name}: {exc}") from exc
+    return tree
+
+
+def merge(base: Mapping[str, Any], override: Mapping[str, Any], path: str = "") -> dict[str, Any]:
+    """Deep-merge ``override`` into a copy of ``base``; unknown keys are an error (typo guard)."""
+    out = copy.deepcopy(dict(base))
+    for key, value in override.items():
+        where = f"{path}.{key}" if path else key
+        if key not in out:
+            raise ConfigError(f"unknown configuration key '{where}'")
+        if isinstance(out[key], dict) and isinstance(value, Mapping):
+            out[key] = merge(out[key], value, where)
+        elif isinstance(out[key], dict) != isinstance(value, Mapping):
+            kind = "table" if isinstance(out[key], dict) else "value"
+            raise ConfigError(f"'{where}' must be a {kind}")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for name, raw in environ.items():
+        if not name.startswith(ENV_PREFIX):
+            continue
+        keys = [k for k in name[len(ENV_PREFIX) :].split("__") if k]
+        if len(keys) < 2:
+            raise ConfigError(f"{name}: expected {ENV_PREFIX}<section>__<key>")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw  # a bare word is taken as a string
+        node = tree
+        for key in keys[:-1]:
+            node = node.setdefault(key, {})
+        node[keys[-1]] = value
+    return tree
+
+
+def load_config(
+    path: str | Path | None = None, environ: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """The merged configuration tree: defaults ← ``path`` (TOML) ← environment overrides."""
+    tree = _defaults()
+    if path is not None:
+        path = Path(path)
+        try:
+            user = tomllib.loads(path.read_text("utf-8"))
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config file not found: {path}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
+        tree = merge(tree, user)
+    tree = merge(tree, _env_overrides(os.environ if environ is None else environ))
+    return tree
+
+
+def config_hash(tree: Mapping[str, Any]) -> str:
+    """A short stable hash of a configuration (stored with every run)."""
+    blob = json.dumps(tree, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]

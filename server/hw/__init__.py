@@ -1,0 +1,1 @@
+"""Hardware drivers (pyserial, OpenCV camera), tested against byte-exact emulated devices."""

@@ -1,0 +1,1 @@
+"""Physics twins of both rigs: the default when no hardware is configured."""

@@ -1,0 +1,36 @@
+"""The configuration tree: defaults, user file and environment, with typos refused."""
+
+import pytest
+
+from server.config import ConfigError, config_hash, load_config, merge
+
+
+def test_user_file_overrides_a_default(tmp_path):
+    f = tmp_path / "lab.toml"
+    f.write_text("[server]\nport = 9123\n")
+    assert load_config(f, environ={})["server"]["port"] == 9123
+    assert load_config(None, environ={})["server"]["port"] != 9123
+
+
+def test_environment_overrides_the_file(tmp_path):
+    f = tmp_path / "lab.toml"
+    f.write_text("[server]\nport = 9123\n")
+    tree = load_config(f, environ={"SOFTMAG__server__port": "9999", "OTHER": "x"})
+    assert tree["server"]["port"] == 9999
+
+
+def test_unknown_key_is_refused_with_its_path():
+    with pytest.raises(ConfigError, match=r"server\.prot"):
+        merge({"server": {"port": 1}}, {"server": {"prot": 2}})
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.toml", environ={})
+
+
+def test_hash_changes_with_content():
+    a = load_config(None, environ={})
+    b = load_config(None, environ={"SOFTMAG__server__port": "1"})
+    assert config_hash(a) != config_hash(b)
+    assert config_hash(a) == config_hash(load_config(None, environ={}))
