@@ -1,0 +1,91 @@
+"""The soft arm's device interfaces: what the loops talk to, simulated or real.
+
+A rig is its devices plus a clock. The loops, API and UI see only these protocols; the simulated
+twin (``server/sim``) and the hardware drivers (``server/hw``) each provide them.
+
+Base frame: origin at the centre of segment 1's base plate, z along the unbent arm (horizontal on
+the lab bench, as mounted in the paper), gravity along −y unless configured otherwise. Metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from server.clock import Clock
+
+
+@dataclass(frozen=True)
+class PoseReading:
+    """Tip pose as the camera + AR tag measures it.
+
+    Attributes
+    ----------
+    position : ndarray, shape (3,)
+        Tip position in the base frame, m.
+    euler_zyx : ndarray, shape (3,)
+        (yaw ψ, pitch θ, roll φ), rad, ZYX convention as the paper defines it.
+    t : float
+        Clock time of the measurement, s.
+    """
+
+    position: np.ndarray
+    euler_zyx: np.ndarray
+    t: float
+
+
+class TendonMotors(Protocol):
+    """C1: four stepper-driven linear slides (steps); C2: four STS3215 winders (encoder counts)."""
+
+    def move_to(self, c1_steps: np.ndarray, c2_counts: np.ndarray) -> None:
+        """Set position targets, shapes (4,) and (4,) ints; returns at once, motors move at
+        their speed limits."""
+        ...
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current (c1_steps (4,), c2_counts (4,))."""
+        ...
+
+    def stop(self) -> None:
+        """Hold the present positions. Idempotent; safe to call from any thread."""
+        ...
+
+
+class Pneumatics(Protocol):
+    """One chamber per segment: pump, solenoid vent valve and pressure sensor (BMP280)."""
+
+    n_chambers: int
+
+    def read_pressures(self) -> np.ndarray:
+        """Absolute chamber pressures, shape (n_chambers,), Pa (NaN for a failed reading)."""
+        ...
+
+    def actuate(self, pump: np.ndarray, vent: np.ndarray) -> None:
+        """Pump duty in [0, 1] and vent valve open (bool), shapes (n_chambers,)."""
+        ...
+
+    def safe(self, vent: bool) -> None:
+        """Pumps off; valves vented (``vent``) or closed to hold. Idempotent, any thread."""
+        ...
+
+
+class PoseCamera(Protocol):
+    """Camera + AR tag on the tip."""
+
+    def read_pose(self) -> PoseReading | None:
+        """The latest tip pose, or None when the tag is not seen."""
+        ...
+
+
+@dataclass
+class SoftDevices:
+    """Everything the soft-arm loops need; ``backbone`` (sim only) gives the full shape."""
+
+    motors: TendonMotors
+    pneumatics: Pneumatics
+    camera: PoseCamera
+    clock: Clock
+    mode: str  # "sim" or "hw"
+    backbone: object | None = None  # callable () -> ndarray (k, 3) m, when the twin can draw it
