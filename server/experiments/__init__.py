@@ -1,0 +1,1 @@
+"""Headless experiments reproducing the papers, on the simulated twins."""

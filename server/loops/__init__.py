@@ -1,0 +1,1 @@
+"""Control loops of both rigs: one cycle function each, run by a thread (server) or headless."""
