@@ -1,0 +1,394 @@
+"""A control loop on its own thread: fixed rate, deadline accounting, faults, hand-offs.
+
+The server runs each rig's loop ``cycle`` on a :class:`LoopThread`. The thread either keeps a fixed
+period on the rig's clock (``period_s``: the 100 Hz pressure loop) or lets the cycle pace itself
+(``period_s=None``: the magnetic loop blocks on the next camera frame); the nominal period is then
+used only for the accounting. Everything else talks to the loop through two thread-safe cells:
+
+- :class:`Handoff` carries set-points *into* the loop: the latest value wins, the loop takes it at
+  the start of a cycle, a request handler never waits for the loop;
+- :class:`LatestCell` carries immutable snapshots *out*: readers get the newest one, with a version
+  number so streams send only what changed and never build a backlog.
+
+An exception in a cycle stops cycling, calls ``on_fault`` (the rig's safe state) and records the
+fault; the thread keeps running its ``idle`` callable (if given) until
+:meth:`LoopThread.clear_fault`.
+While :meth:`LoopThread.hold` is in effect (e-stop), ``idle`` runs instead of ``cycle`` as well.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from server.clock import Clock
+
+T = TypeVar("T")
+
+
+class LatestCell(Generic[T]):
+    """The newest value of something, with a version that increases on every :meth:`set`.
+
+    Values should be immutable (frozen dataclasses, tuples, read-only arrays): readers on other
+    threads keep them after the writer moves on.
+    """
+
+    def __init__(self, value: T | None = None) -> None:
+        self._cond = threading.Condition()
+        self._value = value
+        self._version = 0 if value is None else 1
+
+    def set(self, value: T) -> int:
+        """Publish ``value``; returns its version."""
+        with self._cond:
+            self._value = value
+            self._version += 1
+            self._cond.notify_all()
+            return self._version
+
+    def get(self) -> tuple[int, T | None]:
+        """(version, value); version 0 and None before the first :meth:`set`."""
+        with self._cond:
+            return self._version, self._value
+
+    @property
+    def value(self) -> T | None:
+        return self._value
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def wait_newer(self, version: int, timeout: float | None = None) -> tuple[int, T | None]:
+        """Block until the version exceeds ``version`` (or ``timeout`` s pass); (version, value)."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._version > version, timeout)
+            return self._version, self._value
+
+
+class Handoff(Generic[T]):
+    """A one-slot mailbox into a loop: :meth:`put` replaces any value not yet taken."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._value: T | None = None
+        self._full = False
+
+    def put(self, value: T) -> None:
+        with self._lock:
+            self._value = value
+            self._full = True
+
+    def take(self) -> T | None:
+        """The value put since the last take, or None."""
+        with self._lock:
+            if not self._full:
+                return None
+            value, self._value, self._full = self._value, None, False
+            return value
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """Deadline accounting over the most recent cycles (a sliding window).
+
+    Attributes
+    ----------
+    name : str
+        Loop name.
+    nominal_period_s : float
+        The period the loop is meant to keep, s.
+    rate_hz : float
+        Measured cycle rate over the window, Hz (0 before two cycles).
+    period_mean_s : float
+        Mean start-to-start interval, s.
+    jitter_p50_s, jitter_p99_s, jitter_max_s : float
+        |actual start − scheduled start| percentiles, s. For a self-paced loop the "scheduled"
+        start is the previous start plus the mean interval.
+    cycle_p50_s, cycle_p99_s : float
+        Cycle execution time percentiles, s.
+    overruns : int
+        Cycles (since start) that took longer than the nominal period.
+    cycles : int
+        Cycles run since start.
+    window : int
+        Number of cycles in the window.
+    state : str
+        "running", "held" (e-stop), "fault" or "stopped".
+    fault : str or None
+        The last fault's message.
+    """
+
+    name: str
+    nominal_period_s: float
+    rate_hz: float
+    period_mean_s: float
+    jitter_p50_s: float
+    jitter_p99_s: float
+    jitter_max_s: float
+    cycle_p50_s: float
+    cycle_p99_s: float
+    overruns: int
+    cycles: int
+    window: int
+    state: str
+    fault: str | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class LoopThread:
+    """Run ``cycle`` on a dedicated thread at a fixed rate, or paced by the cycle itself.
+
+    Parameters
+    ----------
+    name : str
+        Thread and loop name (e.g. "soft.pressure").
+    cycle : callable () -> Any
+        One control cycle. Its return value, if not None, is published to :attr:`snapshots`.
+    clock : Clock
+        The rig's clock (``WallClock`` in the server).
+    period_s : float or None
+        Fixed period, s; None when the cycle paces itself (blocks on its input).
+    nominal_period_s : float, optional
+        Expected period of a self-paced loop, s (required when ``period_s`` is None).
+    on_fault : callable (BaseException) -> None, optional
+        Called on the loop thread after a cycle raised: put the rig in its safe state.
+    idle : callable () -> Any, optional
+        Run instead of ``cycle`` while held or faulted (e.g. keep reading sensors with the
+        actuators safe); its non-None return values are published too. Without it the thread
+        just waits a period.
+    window : int
+        Cycles kept for the statistics.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        cycle: Callable[[], Any],
+        clock: Clock,
+        *,
+        period_s: float | None,
+        nominal_period_s: float | None = None,
+        on_fault: Callable[[BaseException], None] | None = None,
+        idle: Callable[[], Any] | None = None,
+        window: int = 2000,
+    ) -> None:
+        if period_s is not None and not (np.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s must be a finite positive number or None, got {period_s}")
+        if period_s is None:
+            if nominal_period_s is None or not (
+                np.isfinite(nominal_period_s) and nominal_period_s > 0
+            ):
+                raise ValueError("a self-paced loop (period_s=None) needs nominal_period_s > 0")
+        if window < 2:
+            raise ValueError(f"window must be >= 2, got {window}")
+        self.name = name
+        self._cycle = cycle
+        self._clock = clock
+        self.period_s = period_s
+        self.nominal_period_s = float(period_s if period_s is not None else nominal_period_s)
+        self._on_fault = on_fault
+        self._idle = idle
+        self.snapshots: LatestCell[Any] = LatestCell()
+        self._lock = threading.Lock()
+        self._starts: deque[float] = deque(maxlen=window)
+        self._lateness: deque[float] = deque(maxlen=window)
+        self._durations: deque[float] = deque(maxlen=window)
+        self._overruns = 0
+        self._cycles = 0
+        self._fault: str | None = None
+        self._fault_trace: str | None = None
+        self._faulted = threading.Event()
+        self._held = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._fault_listeners: list[Callable[[str, str], None]] = []
+
+    # ---------------------------------------------------------------- control
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError(f"loop {self.name} already started")
+        self._thread = threading.Thread(target=self._run, name=f"loop-{self.name}", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> bool:
+        """Ask the thread to end after its current cycle; True if it did within ``timeout``."""
+        self._stop.set()
+        if self._thread is None:
+            return True
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def hold(self) -> None:
+        """Stop calling ``cycle`` (run ``idle`` instead) until :meth:`release`."""
+        self._held.set()
+
+    def release(self) -> None:
+        self._held.clear()
+
+    def clear_fault(self) -> None:
+        """Resume cycling after a fault (the caller has reset what needed resetting)."""
+        with self._lock:
+            self._fault = None
+            self._fault_trace = None
+        self._faulted.clear()
+
+    def add_fault_listener(self, listener: Callable[[str, str], None]) -> None:
+        """``listener(loop_name, message)`` is called on the loop thread after each fault."""
+        self._fault_listeners.append(listener)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def faulted(self) -> bool:
+        return self._faulted.is_set()
+
+    @property
+    def held(self) -> bool:
+        return self._held.is_set()
+
+    @property
+    def fault(self) -> str | None:
+        return self._fault
+
+    # ---------------------------------------------------------------- the thread
+    def _run(self) -> None:
+        clock = self._clock
+        period = self.period_s
+        next_t = clock.now()
+        last_start: float | None = None
+        while not self._stop.is_set():
+            if period is not None:
+                clock.sleep_until(next_t)
+            start = clock.now()
+            if period is not None:
+                lateness = start - next_t
+            elif last_start is not None:
+                lateness = (start - last_start) - self.nominal_period_s
+            else:
+                lateness = 0.0
+            last_start = start
+            active = not (self._held.is_set() or self._faulted.is_set())
+            try:
+                if active:
+                    out = self._cycle()
+                elif self._idle is not None:
+                    out = self._idle()
+                else:
+                    out = None
+                    if period is None:
+                        clock.sleep_until(start + self.nominal_period_s)
+                if out is not None:
+                    self.snapshots.set(out)
+            except Exception as exc:
+                self._record_fault(exc)
+            end = clock.now()
+            duration = end - start
+            with self._lock:
+                self._cycles += 1
+                self._starts.append(start)
+                self._lateness.append(lateness)
+                self._durations.append(duration)
+                if duration > self.nominal_period_s:
+                    self._overruns += 1
+            if period is not None:
+                next_t += period
+                if next_t < end:
+                    # Overran: skip the missed deadlines rather than bursting to catch up.
+                    missed = np.ceil((end - next_t) / period)
+                    next_t += missed * period
+
+    def _record_fault(self, exc: BaseException) -> None:
+        message = f"{type(exc).__name__}: {exc}"
+        with self._lock:
+            self._fault = message
+            self._fault_trace = traceback.format_exc()
+        self._faulted.set()
+        if self._on_fault is not None:
+            try:
+                self._on_fault(exc)
+            except Exception as safe_exc:  # the safe state itself failed: record both
+                with self._lock:
+                    self._fault = f"{message}; safe state failed: {safe_exc!r}"
+        for listener in list(self._fault_listeners):
+            try:
+                listener(self.name, self._fault or message)
+            except Exception:
+                pass
+
+    # ---------------------------------------------------------------- accounting
+    def stats(self) -> LoopStats:
+        """The deadline accounting over the last ``window`` cycles."""
+        with self._lock:
+            starts = np.array(self._starts)
+            late = np.array(self._lateness)
+            dur = np.array(self._durations)
+            overruns, cycles, fault = self._overruns, self._cycles, self._fault
+        if self._stop.is_set() or not self.alive:
+            state = "stopped"
+        elif self.faulted:
+            state = "fault"
+        elif self.held:
+            state = "held"
+        else:
+            state = "running"
+        if starts.size >= 2:
+            intervals = np.diff(starts)
+            period_mean = float(intervals.mean())
+            rate = 1.0 / period_mean if period_mean > 0 else 0.0
+        else:
+            period_mean, rate = 0.0, 0.0
+        if self.period_s is None and starts.size >= 3:
+            # Self-paced: jitter about the loop's own mean interval (the camera's true rate).
+            jit = np.abs(np.diff(starts) - period_mean)
+        else:
+            jit = np.abs(late) if late.size else np.zeros(1)
+        dur = dur if dur.size else np.zeros(1)
+        return LoopStats(
+            name=self.name,
+            nominal_period_s=self.nominal_period_s,
+            rate_hz=rate,
+            period_mean_s=period_mean,
+            jitter_p50_s=float(np.percentile(jit, 50)),
+            jitter_p99_s=float(np.percentile(jit, 99)),
+            jitter_max_s=float(jit.max()),
+            cycle_p50_s=float(np.percentile(dur, 50)),
+            cycle_p99_s=float(np.percentile(dur, 99)),
+            overruns=overruns,
+            cycles=cycles,
+            window=int(starts.size),
+            state=state,
+            fault=fault,
+        )
+
+    def reset_stats(self) -> None:
+        """Forget the window (e.g. between benchmark phases); counters restart too."""
+        with self._lock:
+            self._starts.clear()
+            self._lateness.clear()
+            self._durations.clear()
+            self._overruns = 0
+            self._cycles = 0
+
+    def wait_cycles(self, n: int, timeout: float = 5.0) -> bool:
+        """Block (wall time) until ``n`` more cycles have run; False on timeout."""
+        with self._lock:
+            target = self._cycles + n
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._cycles >= target:
+                    return True
+            time.sleep(0.001)
+        return False
