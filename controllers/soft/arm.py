@@ -1,0 +1,262 @@
+"""Parameters of the soft arm (MSESM, paper 001) as frozen dataclasses, built from config.
+
+The numbers live in ``server/defaults/soft.toml`` (section ``soft`` of the merged configuration);
+:func:`arm_params_from_config` turns that plain ``dict`` into :class:`ArmParams`. Nothing here reads
+files. All quantities are SI: m, rad, Pa.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+Routing = str | tuple[str, int]
+"""Tendon path model: ``"arc"``, ``"chord"`` or ``("disks", n)`` (see :mod:`.tendons`)."""
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """One bellows segment with its four tendons, its motors and its pressure calibration.
+
+    Attributes
+    ----------
+    name : str
+        Config name (``"c1"``, ``"c2"``).
+    inner_diameter, wall : float
+        Bellows inner diameter and wall thickness, m.
+    tendon_radius : float
+        Radius r of the circle the four tendons run on, m.
+    routing : str or (str, int)
+        Tendon path model, ``"arc"``, ``"chord"`` or ``("disks", n)``.
+    theta_max : float
+        Largest bending angle θ, rad (the paper: π/2).
+    bellows_pressure, bellows_length : tuple of float
+        Calibration points of natural length against absolute pressure, Pa and m, pressure
+        increasing. The smallest and largest length bound L in the IK.
+    motor_kind : str
+        ``"slide"`` (stepper on a linear slide, steps) or ``"winder"`` (STS3215 winder, counts).
+    motor_units_per_m : float
+        Motor position units per metre of tendon displacement (steps/m or counts/m).
+    zero_length : float
+        Arc length at which the straight segment is motor position 0 for all tendons, m.
+    decoupling_k : float
+        The paper's decoupling factor k: weight of this segment's tendons' path through the
+        segments before it (unused for the base segment).
+    """
+
+    name: str
+    inner_diameter: float
+    wall: float
+    tendon_radius: float
+    routing: Routing
+    theta_max: float
+    bellows_pressure: tuple[float, ...]
+    bellows_length: tuple[float, ...]
+    motor_kind: str
+    motor_units_per_m: float
+    zero_length: float
+    decoupling_k: float = 1.0
+
+    @property
+    def length_min(self) -> float:
+        """Shortest natural length of the bellows over the calibrated pressures, m."""
+        return float(min(self.bellows_length))
+
+    @property
+    def length_max(self) -> float:
+        """Longest natural length of the bellows over the calibrated pressures, m."""
+        return float(max(self.bellows_length))
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Box limits of the joint vector, per segment (α is wrapped, never limited).
+
+    Attributes
+    ----------
+    theta_max : ndarray, shape (n,)
+        Largest bending angle per segment, rad (θ ≥ 0 always).
+    length_min, length_max : ndarray, shape (n,)
+        Arc-length range per segment, m.
+    """
+
+    theta_max: np.ndarray
+    length_min: np.ndarray
+    length_max: np.ndarray
+
+    @property
+    def n_segments(self) -> int:
+        return int(np.shape(self.theta_max)[0])
+
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Settings of the iterative IK (:func:`controllers.soft.ik.solve_ik`) and the paper's step."""
+
+    damping: float
+    tol_position: float
+    tol_orientation: float
+    max_iter: int
+    weights: tuple[float, ...]
+    orientation_scale: float
+    restarts: int
+    restart_seed: int
+    linearised_reference: tuple[float, ...]
+    linearised_damping: float
+
+
+@dataclass(frozen=True)
+class WorkspaceSettings:
+    """Joint ranges sampled for the workspace report; lengths come from the bellows ranges."""
+
+    samples: int
+    seed: int
+    alpha_range: tuple[float, float]
+    theta_range: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """The whole arm: segments from the base to the tip, IK and workspace settings."""
+
+    segments: tuple[SegmentParams, ...]
+    ik: IKSettings
+    workspace: WorkspaceSettings
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.segments)
+
+    @property
+    def limits(self) -> JointLimits:
+        """Joint limits: θ ∈ [0, θmax], L within each bellows' calibrated range."""
+        return JointLimits(
+            theta_max=np.array([s.theta_max for s in self.segments]),
+            length_min=np.array([s.length_min for s in self.segments]),
+            length_max=np.array([s.length_max for s in self.segments]),
+        )
+
+    @property
+    def tendon_radii(self) -> np.ndarray:
+        """Tendon radius per segment, shape (n,), m."""
+        return np.array([s.tendon_radius for s in self.segments])
+
+
+def _require(table: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in table:
+        raise ValueError(f"soft config: missing '{where}.{key}'")
+    return table[key]
+
+
+def _routing(table: Mapping[str, Any], where: str) -> Routing:
+    kind = _require(table, "routing", where)
+    if kind in ("arc", "chord"):
+        return str(kind)
+    if kind == "disks":
+        n = int(_require(table, "disks", where))
+        if n < 1:
+            raise ValueError(f"soft config: '{where}.disks' must be ≥ 1, got {n}")
+        return ("disks", n)
+    raise ValueError(
+        f"soft config: '{where}.routing' must be 'arc', 'chord' or 'disks', got {kind!r}"
+    )
+
+
+def _segment(name: str, table: Mapping[str, Any]) -> SegmentParams:
+    bellows = _require(table, "bellows", name)
+    motor = _require(table, "motor", name)
+    pressure = tuple(float(p) for p in _require(bellows, "pressure_pa", f"{name}.bellows"))
+    length = tuple(float(v) for v in _require(bellows, "length_m", f"{name}.bellows"))
+    if len(pressure) != len(length) or len(pressure) < 2:
+        raise ValueError(
+            f"soft config: '{name}.bellows' needs ≥ 2 matching pressure_pa/length_m points, "
+            f"got {len(pressure)} and {len(length)}"
+        )
+    if np.any(np.diff(pressure) <= 0) or np.any(np.diff(length) <= 0):
+        raise ValueError(
+            f"soft config: '{name}.bellows' points must increase in pressure and length"
+        )
+    kind = _require(motor, "kind", f"{name}.motor")
+    if kind == "slide":
+        units = float(_require(motor, "steps_per_m", f"{name}.motor"))
+    elif kind == "winder":
+        counts = float(_require(motor, "counts_per_rev", f"{name}.motor"))
+        radius = float(_require(motor, "winder_radius_m", f"{name}.motor"))
+        if radius <= 0:
+            raise ValueError(f"soft config: '{name}.motor.winder_radius_m' must be > 0")
+        units = counts / (2.0 * np.pi * radius)
+    else:
+        raise ValueError(
+            f"soft config: '{name}.motor.kind' must be 'slide' or 'winder', got {kind!r}"
+        )
+    radius = float(_require(table, "tendon_radius_m", name))
+    if radius <= 0:
+        raise ValueError(f"soft config: '{name}.tendon_radius_m' must be > 0, got {radius}")
+    return SegmentParams(
+        name=name,
+        inner_diameter=float(_require(table, "inner_diameter_m", name)),
+        wall=float(_require(table, "wall_m", name)),
+        tendon_radius=radius,
+        routing=_routing(table, name),
+        theta_max=float(_require(table, "theta_max_rad", name)),
+        bellows_pressure=pressure,
+        bellows_length=length,
+        motor_kind=str(kind),
+        motor_units_per_m=units,
+        zero_length=float(_require(motor, "zero_length_m", f"{name}.motor")),
+        decoupling_k=float(motor.get("decoupling_k", 1.0)),
+    )
+
+
+def arm_params_from_config(section: Mapping[str, Any]) -> ArmParams:
+    """Build :class:`ArmParams` from the ``soft`` section of the merged configuration.
+
+    Parameters
+    ----------
+    section : mapping
+        ``load_config()["soft"]``: the parsed ``soft.toml`` (plus user/env overrides).
+
+    Raises
+    ------
+    ValueError
+        Naming the missing or invalid key.
+    """
+    names = list(_require(section, "segments", "soft"))
+    if not names:
+        raise ValueError("soft config: 'segments' must list at least one segment")
+    segments = tuple(_segment(n, _require(section, n, "soft")) for n in names)
+    ik = _require(section, "ik", "soft")
+    weights = tuple(float(w) for w in _require(ik, "weights", "ik"))
+    if len(weights) != 6 or min(weights) < 0 or max(weights) == 0:
+        raise ValueError("soft config: 'ik.weights' must be 6 non-negative numbers, not all 0")
+    reference = tuple(float(v) for v in _require(ik, "linearised_reference", "ik"))
+    if len(reference) != 3 * len(segments):
+        raise ValueError(
+            f"soft config: 'ik.linearised_reference' needs {3 * len(segments)} values "
+            f"(α, θ, L per segment), got {len(reference)}"
+        )
+    ws = _require(section, "workspace", "soft")
+    return ArmParams(
+        segments=segments,
+        ik=IKSettings(
+            damping=float(_require(ik, "damping", "ik")),
+            tol_position=float(_require(ik, "tol_position_m", "ik")),
+            tol_orientation=float(_require(ik, "tol_orientation_rad", "ik")),
+            max_iter=int(_require(ik, "max_iter", "ik")),
+            weights=weights,
+            orientation_scale=float(_require(ik, "orientation_scale_m", "ik")),
+            restarts=int(_require(ik, "restarts", "ik")),
+            restart_seed=int(_require(ik, "restart_seed", "ik")),
+            linearised_reference=reference,
+            linearised_damping=float(_require(ik, "linearised_damping", "ik")),
+        ),
+        workspace=WorkspaceSettings(
+            samples=int(_require(ws, "samples", "workspace")),
+            seed=int(_require(ws, "seed", "workspace")),
+            alpha_range=tuple(float(v) for v in _require(ws, "alpha_range_rad", "workspace")),
+            theta_range=tuple(float(v) for v in _require(ws, "theta_range_rad", "workspace")),
+        ),
+    )
