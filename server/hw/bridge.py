@@ -1,0 +1,108 @@
+"""The soft arm's I/O bridge: a microcontroller on USB serial that drives the four C1 stepper
+slides, the pumps and solenoid valves, and reads the two BMP280 pressure sensors over I²C.
+
+(The paper's Raspberry Pi does this through GPIO and I²C; a station PC needs a bridge.) The
+protocol is ours, ASCII lines in the NMEA style so a human can read a capture:
+
+``$BODY*CS\\n`` where ``CS`` is the XOR of the bytes of ``BODY``, two upper-case hex digits.
+
+| host sends | bridge answers |
+|---|---|
+| ``STEP,s1,s2,s3,s4,v`` (targets in steps, max speed in steps/s) | ``OK`` |
+| ``POS?`` | ``POS,s1,s2,s3,s4`` |
+| ``HALT`` (steppers hold where they are) | ``OK`` |
+| ``PNEU,u1,u2,v1,v2`` (pump duty in ‰, vent valve 0/1, per chamber) | ``OK`` |
+| ``PRES?`` | ``PRES,p1,p2,f1,f2`` (Pa absolute; flag 0 ok, 1 at sensor range limit, 2 failed) |
+| ``SAFE,v`` (pumps off; valves vented if v=1, closed to hold if 0) | ``OK`` |
+
+Any refused line is answered ``ERR,<reason>``. The firmware's own watchdog makes ``SAFE,1`` if no
+line arrives for 500 ms, so a dead host cannot leave a pump running.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import serial
+
+FLAG_OK, FLAG_RANGE, FLAG_FAILED = 0, 1, 2
+
+
+class BridgeError(IOError):
+    """No, a corrupt, or an ``ERR`` reply from the bridge."""
+
+
+def frame(body: str) -> bytes:
+    """``$body*CS\\n`` with its XOR checksum."""
+    cs = 0
+    for ch in body.encode("ascii"):
+        cs ^= ch
+    return f"${body}*{cs:02X}\n".encode("ascii")
+
+
+def unframe(line: bytes) -> str:
+    """The body of a framed line, checking its checksum."""
+    text = line.decode("ascii", errors="replace").strip()
+    if not (text.startswith("$") and len(text) >= 4 and text[-3] == "*"):
+        raise BridgeError(f"malformed line {line!r}")
+    body = text[1:-3]
+    if frame(body).strip() != text.encode("ascii"):
+        raise BridgeError(f"checksum mismatch in {line!r}")
+    return body
+
+
+class IOBridge:
+    """The bridge on an injected serial port (read timeout set by the caller)."""
+
+    def __init__(self, port: serial.SerialBase, lock: threading.Lock | None = None) -> None:
+        self.port = port
+        self._lock = lock or threading.Lock()
+
+    def request(self, body: str) -> list[str]:
+        """Send one command; return the reply's comma-separated fields (first is its name)."""
+        with self._lock:
+            self.port.reset_input_buffer()
+            self.port.write(frame(body))
+            line = self.port.readline()
+        if not line:
+            raise BridgeError(f"no reply to {body!r}")
+        fields = unframe(line).split(",")
+        if fields[0] == "ERR":
+            raise BridgeError(f"bridge refused {body!r}: {','.join(fields[1:])}")
+        return fields
+
+    def _ok(self, body: str) -> None:
+        fields = self.request(body)
+        if fields != ["OK"]:
+            raise BridgeError(f"expected OK to {body!r}, got {fields}")
+
+    # steppers ----------------------------------------------------------------------------
+    def move_steppers(self, steps: np.ndarray, max_speed: int) -> None:
+        s = [int(v) for v in np.asarray(steps).reshape(4)]
+        self._ok("STEP," + ",".join(map(str, s)) + f",{int(max_speed)}")
+
+    def stepper_positions(self) -> np.ndarray:
+        fields = self.request("POS?")
+        if fields[0] != "POS" or len(fields) != 5:
+            raise BridgeError(f"bad POS reply {fields}")
+        return np.array([int(v) for v in fields[1:]])
+
+    def halt(self) -> None:
+        self._ok("HALT")
+
+    # pneumatics --------------------------------------------------------------------------
+    def pneumatics(self, pump: np.ndarray, vent: np.ndarray) -> None:
+        duty = [round(1000 * float(np.clip(u, 0.0, 1.0))) for u in np.asarray(pump)]
+        valves = [int(bool(v)) for v in np.asarray(vent)]
+        self._ok("PNEU," + ",".join(map(str, duty + valves)))
+
+    def pressures(self) -> tuple[np.ndarray, np.ndarray]:
+        """(pressures (2,) Pa, flags (2,) int)."""
+        fields = self.request("PRES?")
+        if fields[0] != "PRES" or len(fields) != 5:
+            raise BridgeError(f"bad PRES reply {fields}")
+        return np.array([float(v) for v in fields[1:3]]), np.array([int(v) for v in fields[3:]])
+
+    def safe(self, vent: bool) -> None:
+        self._ok(f"SAFE,{int(bool(vent))}")

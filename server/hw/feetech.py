@@ -1,0 +1,123 @@
+"""Feetech STS3215 bus servos (the C2 tendon winders) on a half-duplex serial bus.
+
+Packet (Feetech SCS/STS protocol): ``0xFF 0xFF id length instruction params… checksum`` with
+``length = len(params) + 2`` and ``checksum = ~(id + length + instruction + Σparams) & 0xFF``.
+A status reply is ``0xFF 0xFF id length error data… checksum``. STS registers are little-endian;
+a negative position is sent sign-magnitude (bit 15), as the vendor's ``WritePosEx`` does.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+
+import numpy as np
+import serial
+
+INST_PING = 0x01
+INST_READ = 0x02
+INST_WRITE = 0x03
+INST_SYNC_WRITE = 0x83
+BROADCAST_ID = 0xFE
+
+REG_TORQUE_ENABLE = 40
+REG_ACC = 41  # ACC, goal position (2), goal time (2), goal speed (2): 7 bytes from here
+REG_PRESENT_POSITION = 56
+COUNTS_PER_REV = 4096
+
+
+class FeetechError(IOError):
+    """No, a corrupt, or an error-flagged status reply from a servo."""
+
+
+def checksum(body: bytes) -> int:
+    """Checksum of id, length, instruction and params."""
+    return (~sum(body)) & 0xFF
+
+
+def packet(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
+    """A complete instruction packet."""
+    body = bytes([servo_id, len(params) + 2, instruction]) + params
+    return b"\xff\xff" + body + bytes([checksum(body)])
+
+
+def encode_position(counts: int) -> int:
+    """Sign-magnitude 16-bit encoding of a signed position (bit 15 = negative)."""
+    counts = int(counts)
+    if not -32767 <= counts <= 32767:
+        raise ValueError(f"position must be within ±32767 counts, got {counts}")
+    return (-counts | 0x8000) if counts < 0 else counts
+
+
+def decode_position(raw: int) -> int:
+    """Inverse of :func:`encode_position`."""
+    return -(raw & 0x7FFF) if raw & 0x8000 else raw
+
+
+class STSBus:
+    """Servos on one bus (``serial.SerialBase`` injected; read timeout set by the caller).
+
+    On a half-duplex adapter the host may read back its own transmission; set ``echo=True`` to
+    discard it before parsing replies.
+    """
+
+    def __init__(
+        self, port: serial.SerialBase, echo: bool = False, lock: threading.Lock | None = None
+    ) -> None:
+        self.port = port
+        self.echo = echo
+        self._lock = lock or threading.Lock()
+
+    def _transact(self, msg: bytes, reply_params: int | None) -> bytes:
+        with self._lock:
+            self.port.reset_input_buffer()
+            self.port.write(msg)
+            if self.echo:
+                self.port.read(len(msg))
+            if reply_params is None:
+                return b""
+            reply = self.port.read(6 + reply_params)
+        if len(reply) != 6 + reply_params or reply[:2] != b"\xff\xff":
+            raise FeetechError(f"servo {msg[2]}: no or short reply ({reply.hex()})")
+        if reply[-1] != checksum(reply[2:-1]):
+            raise FeetechError(f"servo {msg[2]}: reply checksum mismatch ({reply.hex()})")
+        if reply[2] != msg[2] or reply[3] != reply_params + 2:
+            raise FeetechError(f"servo {msg[2]}: reply from id {reply[2]} of length {reply[3]}")
+        if reply[4]:
+            raise FeetechError(f"servo {msg[2]}: error flags {reply[4]:#04x}")
+        return reply[5:-1]
+
+    def ping(self, servo_id: int) -> bool:
+        """True if the servo answers."""
+        try:
+            self._transact(packet(servo_id, INST_PING), 0)
+        except FeetechError:
+            return False
+        return True
+
+    def torque(self, servo_id: int, enable: bool) -> None:
+        """Enable (hold position) or release a servo."""
+        self._transact(packet(servo_id, INST_WRITE, bytes([REG_TORQUE_ENABLE, int(enable)])), 0)
+
+    def move(self, servo_id: int, counts: int, speed: int, acc: int = 0) -> None:
+        """Goal position (counts), speed (counts/s) and acceleration (×100 counts/s²)."""
+        params = bytes([REG_ACC]) + _goal(counts, speed, acc)
+        self._transact(packet(servo_id, INST_WRITE, params), 0)
+
+    def sync_move(self, ids: list[int], counts: np.ndarray, speed: int, acc: int = 0) -> None:
+        """All servos' goals in one broadcast packet (no reply), so they start together."""
+        params = bytes([REG_ACC, 7])
+        for servo_id, c in zip(ids, np.asarray(counts), strict=True):
+            params += bytes([servo_id]) + _goal(int(c), speed, acc)
+        self._transact(packet(BROADCAST_ID, INST_SYNC_WRITE, params), None)
+
+    def read_position(self, servo_id: int) -> int:
+        """Present position, counts (signed)."""
+        data = self._transact(packet(servo_id, INST_READ, bytes([REG_PRESENT_POSITION, 2])), 2)
+        return decode_position(struct.unpack("<H", data)[0])
+
+
+def _goal(counts: int, speed: int, acc: int) -> bytes:
+    if not (0 <= speed <= 32767 and 0 <= acc <= 254):
+        raise ValueError(f"speed must be 0–32767 and acc 0–254, got {speed}, {acc}")
+    return bytes([acc]) + struct.pack("<HHH", encode_position(counts), 0, speed)
