@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from controllers.soft.pose import euler_zyx_from_matrix
 from server.clock import Clock
 from server.rigs.magnetic import Frame
 from server.rigs.soft import PoseReading
@@ -121,14 +122,6 @@ def tag_pose(image: np.ndarray, calib: TagCalibration) -> np.ndarray | None:
     return T
 
 
-def euler_zyx_from_rotation(R: np.ndarray) -> np.ndarray:
-    """(yaw, pitch, roll) rad of a rotation matrix, the soft-arm paper's ZYX convention."""
-    yaw = np.arctan2(R[1, 0], R[0, 0])
-    pitch = np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0]))
-    roll = np.arctan2(R[2, 1], R[2, 2])
-    return np.array([yaw, pitch, roll])
-
-
 class TagPoseCamera:
     """Implements the soft arm's ``PoseCamera``: the tip pose from an AR tag on an OpenCV camera."""
 
@@ -147,7 +140,7 @@ class TagPoseCamera:
         if T_camera_tag is None:
             return None
         T = self.calib.T_base_camera @ T_camera_tag @ self.calib.T_tag_tip
-        return PoseReading(T[:3, 3].copy(), euler_zyx_from_rotation(T[:3, :3]), self.clock.now())
+        return PoseReading(T[:3, 3].copy(), euler_zyx_from_matrix(T[:3, :3]), self.clock.now())
 
     def close(self) -> None:
         self.capture.release()
