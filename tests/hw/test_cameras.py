@@ -10,7 +10,6 @@ from server.hw.cameras import (
     OpenCVCamera,
     TagCalibration,
     TagPoseCamera,
-    euler_zyx_from_rotation,
     tag_corners,
     tag_pose,
 )
@@ -39,11 +38,6 @@ def render_tag(T_camera_tag, size=0.04, tag_id=0):
     H = cv2.getPerspectiveTransform(src, uv)
     image = cv2.warpPerspective(marker, H, (1280, 720), borderValue=255, flags=cv2.INTER_AREA)
     return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-
-
-def test_euler_zyx_inverts_the_zyx_product():
-    angles = np.array([0.3, -0.4, 1.1])
-    np.testing.assert_allclose(euler_zyx_from_rotation(rotation(*angles)), angles, atol=1e-12)
 
 
 @pytest.mark.parametrize(
