@@ -17,8 +17,13 @@ The network is an MLP with hidden layers 256-512-512-256 and ReLU (paper §4.3),
 metre-sized lengths and radian-sized angles weigh alike. The normalisation is stored in the
 module's buffers and so travels with its state dict in every checkpoint.
 
-Angles. Outputs flagged in ``angle_mask`` (the bending-plane angles α) live on a circle; residuals
-and predictions are wrapped to (−π, π].
+Output space. The paper's network outputs the CC parameters (α, θ, L) per segment themselves
+(``space="joints"``). That chart has two defects a regression pays for: α wraps at ±π, and at
+θ = 0 α is undefined, so nearly straight samples carry arbitrary α labels. The default
+``space="uvl"`` predicts the same CC configuration in its curvature-vector chart
+(u, v, L) = (θ cos α, θ sin α, L) per segment (:func:`controllers.soft.pcc.uvl_from_joints`),
+which is smooth and one-to-one; predictions are mapped back to (α, θ, L) exactly. Residuals of
+the hybrid are differences in the chosen chart (α differences wrapped to (−π, π] in "joints").
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from controllers.soft.pcc import joints_from_uvl, uvl_from_joints
+
 POSE_SIZE = 6
 CC_SIZE = 6
 
@@ -41,34 +48,59 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.where(wrapped == -np.pi, np.pi, wrapped)
 
 
-def _check_mask(angle_mask: Sequence[bool]) -> np.ndarray:
-    mask = np.asarray(angle_mask, dtype=bool)
-    if mask.shape != (CC_SIZE,):
-        raise ValueError(f"angle_mask must have shape ({CC_SIZE},), got {mask.shape}")
-    return mask
+#: Output charts of the networks (module docstring).
+SPACES = ("uvl", "joints")
 
 
-def residual_targets(q: np.ndarray, q_prior: np.ndarray, angle_mask: Sequence[bool]) -> np.ndarray:
-    """The residual the hybrid's network learns, ``e = u − u′`` (eq. 15), angles wrapped.
+def _check_space(space: str) -> str:
+    if space not in SPACES:
+        raise ValueError(f"output space must be one of {SPACES}, got {space!r}")
+    return space
+
+
+def _check_q(name: str, q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != CC_SIZE:
+        raise ValueError(f"{name} must have shape (n, {CC_SIZE}), got {q.shape}")
+    return q
+
+
+def to_space(q: np.ndarray, space: str) -> np.ndarray:
+    """CC parameters (n, 6) = (α, θ, L) per segment → the network's output chart (n, 6)."""
+    q = _check_q("q", q)
+    return uvl_from_joints(q) if _check_space(space) == "uvl" else q.copy()
+
+
+def from_space(x: np.ndarray, space: str) -> np.ndarray:
+    """The network's chart (n, 6) → CC parameters (α, θ, L) per segment, α ∈ (−π, π]."""
+    x = _check_q("x", x)
+    q = joints_from_uvl(x) if _check_space(space) == "uvl" else x.copy()
+    q[:, 0::3] = wrap_angle(q[:, 0::3])
+    return q
+
+
+def residual_targets(q: np.ndarray, q_prior: np.ndarray, space: str) -> np.ndarray:
+    """The residual the hybrid's network learns, ``e = u − u′`` (eq. 15), in the output chart.
 
     Parameters
     ----------
     q, q_prior : ndarray, shape (n, 6)
-        Commanded CC parameters and the prior's estimate from the measured pose.
-    angle_mask : sequence of bool, length 6
-        Which columns are angles on a circle.
+        Commanded CC parameters and the prior's estimate from the measured pose,
+        (α, θ, L) per segment.
+    space : str
+        ``"uvl"`` or ``"joints"`` (α differences wrapped to (−π, π]).
 
     Returns
     -------
     ndarray, shape (n, 6)
     """
-    q = np.asarray(q, dtype=float)
-    q_prior = np.asarray(q_prior, dtype=float)
-    if q.shape != q_prior.shape or q.ndim != 2 or q.shape[1] != CC_SIZE:
-        raise ValueError(f"q {q.shape} and q_prior {q_prior.shape} must both be (n, {CC_SIZE})")
-    mask = _check_mask(angle_mask)
-    e = q - q_prior
-    e[:, mask] = wrap_angle(e[:, mask])
+    q = _check_q("q", q)
+    q_prior = _check_q("q_prior", q_prior)
+    if q.shape != q_prior.shape:
+        raise ValueError(f"q {q.shape} and q_prior {q_prior.shape} must match")
+    e = to_space(q, space) - to_space(q_prior, space)
+    if space == "joints":
+        e[:, 0::3] = wrap_angle(e[:, 0::3])
     return e
 
 
@@ -176,17 +208,18 @@ class InverseModel:
     Parameters
     ----------
     net : InverseNet
-        Trained network (predicts ``u`` for the pure model, the residual ``e`` for the hybrid).
+        Trained network (predicts ``u`` for the pure model, the residual ``e`` for the hybrid,
+        in the chart ``space``).
     prior : CCPrior or None
         The CC prior of the hybrid; None for the pure NN.
-    angle_mask : sequence of bool, length 6
-        Which CC columns are angles (wrapped to (−π, π] in the output).
+    space : str
+        The network's output chart, ``"uvl"`` or ``"joints"``.
     """
 
-    def __init__(self, net: InverseNet, prior: CCPrior | None, angle_mask: Sequence[bool]):
+    def __init__(self, net: InverseNet, prior: CCPrior | None, space: str):
         self.net = net
         self.prior = prior
-        self.angle_mask = _check_mask(angle_mask)
+        self.space = _check_space(space)
 
     @property
     def name(self) -> str:
@@ -203,10 +236,9 @@ class InverseModel:
         Returns
         -------
         ndarray, shape (n, 6)
-            Predicted CC parameters, angles wrapped.
+            Predicted (α, θ, L) per segment, α ∈ (−π, π].
         """
-        q = self.net.predict(poses)
+        x = self.net.predict(poses)
         if self.prior is not None:
-            q = q + self.prior(poses)
-        q[:, self.angle_mask] = wrap_angle(q[:, self.angle_mask])
-        return q
+            x = x + to_space(self.prior(poses), self.space)
+        return from_space(x, self.space)
