@@ -1,0 +1,120 @@
+"""Point-dipole coil model (paper eq. 11, with the μ0/4π the printed equation drops).
+
+For a dipole of moment m (A·m² per ampere of coil current) at position s, with r = P − s:
+
+    B(P) = μ0/(4π) · [3 (m·r) r / |r|⁵ − m / |r|³]                              (eq. 11)
+
+and its gradient, symmetric and traceless (curl- and divergence-free away from s):
+
+    ∂B_i/∂x_j = 3 μ0/(4π |r|⁵) · [m_i r_j + m_j r_i + (m·r) δ_ij − 5 (m·r) r_i r_j / |r|²]
+
+Presets: "ideal" puts m = N·π⟨r²⟩ (the coil's exact far-field moment) at the coil centre;
+"fitted" takes moments and positions from a least-squares fit to measurements
+(:mod:`controllers.magnetic.fit`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from controllers.magnetic.coils import Coil
+from controllers.magnetic.fields import MU0_OVER_4PI, check_points
+
+
+def dipole_field_and_gradient(
+    points: np.ndarray, positions: np.ndarray, moments: np.ndarray, *, gradient: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Bare kernel: fields (and gradients) of k point dipoles at n points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+        Observer positions, m.
+    positions : ndarray, shape (k, 3)
+        Dipole positions, m.
+    moments : ndarray, shape (k, 3)
+        Dipole moments, A·m² (per ampere for a unit-current model).
+    gradient : bool
+        Whether to compute the gradient.
+
+    Returns
+    -------
+    B : ndarray, shape (n, k, 3)
+        T (T/A for unit-current moments).
+    G : ndarray, shape (n, k, 3, 3) or None
+        ``G[p, k, i, j] = dB_i/dx_j``, T/m.
+    """
+    r = points[:, None, :] - positions[None, :, :]
+    r2 = np.einsum("nki,nki->nk", r, r)
+    inv_r2 = 1.0 / r2
+    inv_r3 = np.sqrt(inv_r2) * inv_r2
+    mr = np.einsum("nki,ki->nk", r, moments)
+    c = MU0_OVER_4PI * inv_r3
+    b = c[..., None] * (3.0 * (mr * inv_r2)[..., None] * r - moments[None, :, :])
+    if not gradient:
+        return b, None
+    c5 = 3.0 * c * inv_r2
+    g = moments[None, :, :, None] * r[..., None, :]
+    g = g + np.swapaxes(g, -1, -2)
+    g = g - (5.0 * mr * inv_r2)[..., None, None] * (r[..., :, None] * r[..., None, :])
+    idx = np.arange(3)
+    g[..., idx, idx] += mr[..., None]
+    g *= c5[..., None, None]
+    return b, g
+
+
+class DipoleModel:
+    """One point dipole per coil, a :class:`~controllers.magnetic.fields.FieldModel`.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n_coils, 3)
+        Dipole positions in the dish frame, m.
+    moments : array_like, shape (n_coils, 3)
+        Moments per ampere of coil current, A·m²/A.
+    name : str
+        Model name (e.g. ``"dipole:ideal"``).
+    """
+
+    def __init__(self, positions: np.ndarray, moments: np.ndarray, name: str = "dipole") -> None:
+        positions = np.array(positions, dtype=float)
+        moments = np.array(moments, dtype=float)
+        if positions.ndim != 2 or positions.shape[1] != 3 or positions.shape[0] == 0:
+            raise ValueError(
+                f"dipole positions must have shape (n_coils, 3), got {positions.shape}"
+            )
+        if moments.shape != positions.shape:
+            raise ValueError(
+                f"dipole moments must have the positions' shape {positions.shape}, "
+                f"got {moments.shape}"
+            )
+        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(moments))):
+            raise ValueError("dipole positions and moments must be finite")
+        positions.setflags(write=False)
+        moments.setflags(write=False)
+        self.positions = positions
+        self.moments = moments
+        self.name = name
+        self.n_coils = positions.shape[0]
+
+    @classmethod
+    def ideal(cls, coils: Sequence[Coil], name: str = "dipole:ideal") -> DipoleModel:
+        """m = N·π⟨r²⟩ along each coil's axis, at the coil centre."""
+        return cls(
+            np.stack([c.centre for c in coils]), np.stack([c.dipole_moment for c in coils]), name
+        )
+
+    def field(self, points: np.ndarray) -> np.ndarray:
+        """B per unit current, (n, n_coils, 3) T/A at points (n, 2|3) m."""
+        b, _ = dipole_field_and_gradient(
+            check_points(points), self.positions, self.moments, gradient=False
+        )
+        return b
+
+    def field_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """B (n, n_coils, 3) T/A and G (n, n_coils, 3, 3) T/(A·m), ``G[..., i, j] = dB_i/dx_j``."""
+        b, g = dipole_field_and_gradient(check_points(points), self.positions, self.moments)
+        assert g is not None
+        return b, g
