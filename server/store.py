@@ -61,7 +61,19 @@ CREATE TABLE IF NOT EXISTS samples (
     PRIMARY KEY (run_id, seq)
 );
 CREATE INDEX IF NOT EXISTS runs_by_rig ON runs(rig, started_at);
+CREATE TABLE IF NOT EXISTS jobs (
+    id INTEGER PRIMARY KEY,
+    kind TEXT NOT NULL,
+    params TEXT NOT NULL,
+    status TEXT NOT NULL,
+    started_at REAL NOT NULL,
+    ended_at REAL,
+    result TEXT,
+    error TEXT
+);
 """
+
+JOB_OUTCOMES = ("completed", "cancelled", "failed", "interrupted")
 
 _FILTERS = ("rig", "kind", "model", "path", "outcome", "config_hash")
 
@@ -74,23 +86,23 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def _clean(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON-safe copy: numpy → Python, non-finite floats → None (JSON has no NaN)."""
     if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
+        return json_safe(value.tolist())
     if isinstance(value, np.generic):
-        return _clean(value.item())
+        return json_safe(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
 
 
 def _dumps(value: Any) -> str:
-    return json.dumps(_clean(value), default=_json_default, allow_nan=False)
+    return json.dumps(json_safe(value), default=_json_default, allow_nan=False)
 
 
 @dataclass
@@ -140,7 +152,12 @@ class RunStore:
             "UPDATE runs SET n_samples=(SELECT COALESCE(SUM(n_rows),0) FROM samples "
             "WHERE samples.run_id=runs.id) WHERE outcome='interrupted'"
         )
+        db.execute(
+            "UPDATE jobs SET status='interrupted', ended_at=COALESCE(ended_at, ?) WHERE status=?",
+            (now, RUNNING),
+        )
         self._next_id = int(db.execute("SELECT COALESCE(MAX(id), 0) FROM runs").fetchone()[0]) + 1
+        self._next_job = int(db.execute("SELECT COALESCE(MAX(id), 0) FROM jobs").fetchone()[0]) + 1
         self._writer_db = db
         self._thread = threading.Thread(
             target=self._write_loop, name="runstore-writer", daemon=True
@@ -231,6 +248,54 @@ class RunStore:
             if active is None:
                 raise ValueError(f"run {run_id} is not running in this store")
         self._queue.put(("finish", run_id, outcome, summary_json, time.time(), active.n_rows))
+
+    def start_job(self, kind: str, params: dict) -> int:
+        """Register a long job (experiment, dataset, training, field table); returns its id."""
+        params_json = _dumps(dict(params))
+        with self._lock:
+            self._check_open()
+            job_id = self._next_job
+            self._next_job += 1
+        self._queue.put(("job_start", (job_id, kind, params_json, RUNNING, time.time())))
+        return job_id
+
+    def finish_job(
+        self, job_id: int, status: str, result: dict | None = None, error: str | None = None
+    ) -> None:
+        """Store a job's end: ``status`` in :data:`JOB_OUTCOMES`, its result (JSON-ready)."""
+        if status not in JOB_OUTCOMES:
+            raise ValueError(f"job status must be one of {JOB_OUTCOMES}, got {status!r}")
+        result_json = None if result is None else _dumps(dict(result))
+        self._queue.put(("job_finish", job_id, status, result_json, error, time.time()))
+
+    def get_job(self, job_id: int) -> dict[str, Any]:
+        """A stored job; KeyError if there is none."""
+        db = self._reader()
+        try:
+            row = db.execute("SELECT * FROM jobs WHERE id=?", (int(job_id),)).fetchone()
+        finally:
+            db.close()
+        if row is None:
+            raise KeyError(f"no job {job_id}")
+        return self._job_dict(row)
+
+    def list_jobs(self, limit: int = 100) -> list[dict[str, Any]]:
+        """Stored jobs, newest first."""
+        db = self._reader()
+        try:
+            rows = db.execute(
+                "SELECT * FROM jobs ORDER BY id DESC LIMIT ?", (int(limit),)
+            ).fetchall()
+        finally:
+            db.close()
+        return [self._job_dict(r) for r in rows]
+
+    @staticmethod
+    def _job_dict(row: sqlite3.Row) -> dict[str, Any]:
+        out = dict(row)
+        out["params"] = json.loads(out["params"])
+        out["result"] = None if out["result"] is None else json.loads(out["result"])
+        return out
 
     def is_running(self, run_id: int) -> bool:
         """Whether ``run_id`` was started here and not finished yet."""
@@ -332,6 +397,18 @@ class RunStore:
                     db.execute(
                         "UPDATE runs SET outcome=?, summary=?, ended_at=? WHERE id=?",
                         (outcome, summary_json, ended_at, run_id),
+                    )
+                elif kind == "job_start":
+                    db.execute(
+                        "INSERT INTO jobs (id, kind, params, status, started_at) "
+                        "VALUES (?,?,?,?,?)",
+                        item[1],
+                    )
+                elif kind == "job_finish":
+                    _, job_id, status, result_json, error, ended_at = item
+                    db.execute(
+                        "UPDATE jobs SET status=?, result=?, error=?, ended_at=? WHERE id=?",
+                        (status, result_json, error, ended_at, job_id),
                     )
             db.execute("COMMIT")
         except sqlite3.OperationalError as exc:  # locked, disk full …: keep the rows, retry
@@ -445,7 +522,7 @@ class RunStore:
         """The run's metadata and samples as one JSON-ready dict (NaN → null)."""
         run = self.get_run(run_id)
         columns, data = self.samples(run_id)
-        return _clean({"run": run, "columns": columns, "samples": data})
+        return json_safe({"run": run, "columns": columns, "samples": data})
 
 
 def _rollback(db: sqlite3.Connection) -> None:
@@ -457,4 +534,4 @@ def _rollback(db: sqlite3.Connection) -> None:
 
 
 def _has_finish(items: list[tuple[Any, ...]]) -> bool:
-    return any(item[0] == "finish" for item in items)
+    return any(item[0] in ("finish", "job_finish") for item in items)

@@ -1,0 +1,136 @@
+"""Dependencies shared by the routes: the runtime, the caller's role, a rig, its lease.
+
+Each is an ``Annotated`` alias, so a route states what it needs in its signature::
+
+    def set_pressures(body: PressuresIn, rig: SoftRigDep, lease: SoftLeaseDep) -> ...
+
+``SoftLeaseDep`` implies an operator token; ``ViewerDep`` accepts either token.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Header, HTTPException, Request
+from fastapi.security import APIKeyCookie, APIKeyHeader, APIKeyQuery, HTTPBearer
+
+from server.auth import (
+    COOKIE,
+    LEASE_HEADER,
+    OPERATOR,
+    VIEWER,
+    Lease,
+    Principal,
+    authenticate,
+    token_from,
+)
+from server.rigs.base import Rig
+from server.runtime import Runtime
+
+# Declared for the OpenAPI schema (so /docs can authorise); the token itself is read by
+# token_from, which accepts any of them.
+_bearer = HTTPBearer(auto_error=False, description="viewer or operator token")
+_header = APIKeyHeader(name="X-Softmag-Token", auto_error=False)
+_cookie = APIKeyCookie(name=COOKIE, auto_error=False)
+_query = APIKeyQuery(name="token", auto_error=False)
+
+
+def get_runtime(request: Request) -> Runtime:
+    runtime = getattr(request.app.state, "runtime", None)
+    if runtime is None:
+        raise HTTPException(503, "the server is starting or stopping")
+    return runtime
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+
+
+def _principal(request: Request, runtime: Runtime, need: str) -> Principal:
+    token = token_from(request.headers, request.cookies, request.query_params)
+    return authenticate(runtime.tokens, token, need)
+
+
+def require_viewer(
+    request: Request,
+    runtime: RuntimeDep,
+    _b: Annotated[object, Depends(_bearer)] = None,
+    _h: Annotated[object, Depends(_header)] = None,
+    _c: Annotated[object, Depends(_cookie)] = None,
+    _q: Annotated[object, Depends(_query)] = None,
+) -> Principal:
+    return _principal(request, runtime, VIEWER)
+
+
+def require_operator(
+    request: Request,
+    runtime: RuntimeDep,
+    _b: Annotated[object, Depends(_bearer)] = None,
+    _h: Annotated[object, Depends(_header)] = None,
+    _c: Annotated[object, Depends(_cookie)] = None,
+    _q: Annotated[object, Depends(_query)] = None,
+) -> Principal:
+    return _principal(request, runtime, OPERATOR)
+
+
+ViewerDep = Annotated[Principal, Depends(require_viewer)]
+OperatorDep = Annotated[Principal, Depends(require_operator)]
+
+
+def _rig(runtime: Runtime, name: str) -> Rig:
+    rig = runtime.rigs.get(name)
+    if rig is None:
+        raise HTTPException(
+            503, f"rig '{name}' is not running in this server (its mode is 'off' in [server.rigs])"
+        )
+    return rig
+
+
+def get_magnetic(runtime: RuntimeDep) -> Rig:
+    return _rig(runtime, "magnetic")
+
+
+def get_soft(runtime: RuntimeDep) -> Rig:
+    return _rig(runtime, "soft")
+
+
+MagneticRigDep = Annotated[Rig, Depends(get_magnetic)]
+SoftRigDep = Annotated[Rig, Depends(get_soft)]
+
+
+def _lease(runtime: Runtime, rig: str, lease_id: str | None) -> Lease:
+    return runtime.leases.check(rig, lease_id)
+
+
+def magnetic_lease(
+    runtime: RuntimeDep,
+    _op: OperatorDep,
+    x_softmag_lease: Annotated[
+        str | None, Header(description="lease id from POST /api/leases/magnetic")
+    ] = None,
+) -> Lease:
+    return _lease(runtime, "magnetic", x_softmag_lease)
+
+
+def soft_lease(
+    runtime: RuntimeDep,
+    _op: OperatorDep,
+    x_softmag_lease: Annotated[
+        str | None, Header(description="lease id from POST /api/leases/soft")
+    ] = None,
+) -> Lease:
+    return _lease(runtime, "soft", x_softmag_lease)
+
+
+MagneticLeaseDep = Annotated[Lease, Depends(magnetic_lease)]
+SoftLeaseDep = Annotated[Lease, Depends(soft_lease)]
+
+__all__ = [
+    "LEASE_HEADER",
+    "MagneticLeaseDep",
+    "MagneticRigDep",
+    "OperatorDep",
+    "RuntimeDep",
+    "SoftLeaseDep",
+    "SoftRigDep",
+    "ViewerDep",
+]

@@ -1,0 +1,82 @@
+"""Health and status: mode of each rig, loop rates and jitter, faults, e-stop, viser; events."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from pydantic import BaseModel
+
+from server.api.deps import RuntimeDep, ViewerDep
+from server.api.models import EStopOut, RigStatusOut
+
+router = APIRouter(tags=["health"])
+
+
+class ViserOut(BaseModel):
+    enabled: bool
+    host: str
+    port: int | None
+    scenes: list[str]
+
+
+class StoreOut(BaseModel):
+    path: str
+    writer_error: str | None
+
+
+class HealthOut(BaseModel):
+    status: str  # "ok", "estop" or "fault"
+    role: str
+    rigs: dict[str, RigStatusOut]
+    rigs_off: list[str]
+    estop: EStopOut
+    viser: ViserOut
+    store: StoreOut
+    leases: dict[str, dict[str, Any] | None]
+    stream_rate_hz: float
+    config_hash: str
+
+
+class EventsOut(BaseModel):
+    events: list[dict[str, Any]]
+    missed: int
+    last_id: int
+
+
+@router.get("/health", response_model=HealthOut, summary="Station status")
+def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
+    rigs = {name: rig.status() for name, rig in runtime.rigs.items()}
+    faulted = any(r["faults"] for r in rigs.values()) or any(
+        loop["state"] == "fault" for r in rigs.values() for loop in r["loops"].values()
+    )
+    viser = runtime.extras.get("viser")
+    s = runtime.settings
+    return {
+        "status": "estop" if runtime.estop.latched else "fault" if faulted else "ok",
+        "role": who.role,
+        "rigs": rigs,
+        "rigs_off": [n for n in ("magnetic", "soft") if n not in runtime.rigs],
+        "estop": runtime.estop.status(),
+        "viser": {
+            "enabled": viser is not None,
+            "host": s.viser_host,
+            "port": viser.port if viser is not None else None,
+            "scenes": viser.scene_names if viser is not None else [],
+        },
+        "store": {"path": str(runtime.store.path), "writer_error": runtime.store.writer_error},
+        "leases": runtime.leases.status(),
+        "stream_rate_hz": s.stream_rate_hz,
+        "config_hash": s.config_hash,
+    }
+
+
+@router.get("/events", response_model=EventsOut, summary="Event log since an id")
+def events(
+    runtime: RuntimeDep,
+    _who: ViewerDep,
+    after_id: Annotated[int, Query(ge=0, description="return events with a larger id")] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+) -> dict[str, Any]:
+    got, missed = runtime.events.since(after_id, limit)
+    return {"events": got, "missed": missed, "last_id": runtime.events.last_id}

@@ -1,0 +1,75 @@
+"""Request and response models shared by the routes. Units are in the field names."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Strict(BaseModel):
+    """Request bodies: unknown fields refused, NaN/inf refused (finite numbers only)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Message(BaseModel):
+    detail: str
+
+
+class LoopStatsOut(BaseModel):
+    name: str
+    nominal_period_s: float
+    rate_hz: float
+    period_mean_s: float
+    jitter_p50_s: float
+    jitter_p99_s: float
+    jitter_max_s: float
+    cycle_p50_s: float
+    cycle_p99_s: float
+    overruns: int
+    cycles: int
+    window: int
+    state: str
+    fault: str | None
+
+
+class RunRef(BaseModel):
+    id: int
+    kind: str
+    model: str | None
+    path: str | None
+
+
+class RigStatusOut(BaseModel):
+    rig: str
+    mode: str
+    estop_latched: bool
+    estop_reason: str | None
+    loops: dict[str, LoopStatsOut]
+    faults: list[dict[str, Any]]
+    active_run: RunRef | None
+
+
+class EStopOut(BaseModel):
+    latched: bool
+    reason: str | None
+    since_unix_s: float | None
+    source: str | None
+    rigs: dict[str, bool]
+    ended_runs: dict[str, int | None] | None = None
+    errors: dict[str, str] | None = None
+
+
+class EStopIn(Strict):
+    reason: str = Field("operator e-stop", max_length=500)
+
+
+class RunStarted(BaseModel):
+    run_id: int
+    rig: str
+    kind: str
+    model: str | None
+    path: str | None
+    n_points: int
+    duration_s: float = Field(description="planned duration of the run, s")

@@ -1,0 +1,164 @@
+"""Runs: list, filter, get, samples, export (CSV, JSON), compare."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import PlainTextResponse
+from pydantic import BaseModel, Field
+
+from server.api.deps import RuntimeDep, ViewerDep
+from server.api.models import Strict
+from server.compare import compare_runs
+from server.store import OUTCOMES, RUNNING, json_safe
+
+router = APIRouter(prefix="/runs", tags=["runs"])
+
+
+class RunOut(BaseModel):
+    id: int
+    rig: str
+    kind: str
+    model: str | None
+    path: str | None
+    params: dict[str, Any]
+    config_hash: str
+    seed: int | None
+    columns: list[str]
+    started_at: float
+    ended_at: float | None
+    duration_s: float | None
+    outcome: str
+    summary: dict[str, Any] | None
+    n_samples: int
+
+
+class SamplesOut(BaseModel):
+    run_id: int
+    columns: list[str]
+    every: int
+    n_total: int
+    samples: list[list[float | None]]
+
+
+class CompareIn(Strict):
+    run_ids: list[Annotated[int, Field(ge=1)]] = Field(min_length=2, max_length=20)
+    points: int = Field(500, ge=2, le=5000, description="samples of the aligned error curves")
+
+
+class CompareRow(BaseModel):
+    id: int
+    rig: str
+    model: str | None
+    path: str | None
+    outcome: str
+    n_samples: int
+    duration_s: float
+    rms_mm: float | None
+    mean_mm: float | None
+    std_mm: float | None
+    max_mm: float | None
+    rms_heading_deg: float | None
+
+
+class CompareOut(BaseModel):
+    reference_id: int
+    runs: list[CompareRow]
+    aligned: dict[str, Any]
+    reduction_pct: dict[str, float | None]
+
+
+def _get(runtime, run_id: int) -> dict[str, Any]:
+    try:
+        return runtime.store.get_run(run_id)
+    except KeyError:
+        raise HTTPException(404, f"no run {run_id}") from None
+
+
+@router.get("", response_model=list[RunOut], summary="List runs, newest first")
+def list_runs(
+    runtime: RuntimeDep,
+    _who: ViewerDep,
+    rig: Literal["magnetic", "soft"] | None = None,
+    kind: Annotated[str | None, Query(max_length=100)] = None,
+    model: Annotated[str | None, Query(max_length=100)] = None,
+    path: Annotated[str | None, Query(max_length=100)] = None,
+    outcome: Literal[(*OUTCOMES, RUNNING)] | None = None,  # type: ignore[valid-type]
+    since_unix_s: Annotated[float | None, Query(allow_inf_nan=False)] = None,
+    until_unix_s: Annotated[float | None, Query(allow_inf_nan=False)] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> list[dict[str, Any]]:
+    return json_safe(
+        runtime.store.list_runs(
+            rig=rig,
+            kind=kind,
+            model=model,
+            path=path,
+            outcome=outcome,
+            since=since_unix_s,
+            until=until_unix_s,
+            limit=limit,
+            offset=offset,
+        )
+    )
+
+
+@router.get("/{run_id}", response_model=RunOut, summary="One run's metadata")
+def get_run(run_id: Annotated[int, Field(ge=1)], runtime: RuntimeDep, _who: ViewerDep) -> Any:
+    return json_safe(_get(runtime, run_id))
+
+
+@router.get("/{run_id}/samples", response_model=SamplesOut, summary="A run's samples")
+def samples(
+    run_id: int,
+    runtime: RuntimeDep,
+    _who: ViewerDep,
+    every: Annotated[int, Query(ge=1, le=10000, description="keep every n-th sample")] = 1,
+) -> dict[str, Any]:
+    _get(runtime, run_id)
+    columns, data = runtime.store.samples(run_id)
+    return {
+        "run_id": run_id,
+        "columns": columns,
+        "every": every,
+        "n_total": int(data.shape[0]),
+        "samples": json_safe(data[::every]),
+    }
+
+
+@router.get(
+    "/{run_id}/export.csv",
+    response_class=PlainTextResponse,
+    summary="Export a run's samples as CSV",
+)
+def export_csv(run_id: int, runtime: RuntimeDep, _who: ViewerDep) -> PlainTextResponse:
+    _get(runtime, run_id)
+    return PlainTextResponse(
+        runtime.store.export_csv(run_id),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'},
+    )
+
+
+@router.get("/{run_id}/export.json", summary="Export a run (metadata + samples) as JSON")
+def export_json(run_id: int, runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
+    _get(runtime, run_id)
+    return runtime.store.export_json(run_id)
+
+
+@router.post("/compare", response_model=CompareOut, summary="Compare two or more runs")
+def compare(body: CompareIn, runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
+    if len(set(body.run_ids)) != len(body.run_ids):
+        raise HTTPException(422, "run_ids must be distinct")
+    runs = []
+    for run_id in body.run_ids:
+        meta = _get(runtime, run_id)
+        columns, data = runtime.store.samples(run_id)
+        runs.append((meta, columns, np.asarray(data)))
+    try:
+        return json_safe(compare_runs(runs, points=body.points))
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None

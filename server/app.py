@@ -1,0 +1,138 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan builds the :class:`~server.runtime.Runtime` (run store, rigs and their loop threads,
+e-stop, tokens, jobs, viser) before the first request is served and closes it after the last: runs
+in progress end as "stopped", rigs go to their safe state, loops stop, the store is flushed.
+
+REST lives under ``/api`` (OpenAPI at ``/openapi.json``, docs at ``/docs``), websockets under
+``/ws``; the operator console's static files are served from ``frontend/`` at ``/`` when that
+folder exists. Visiting any page with ``?token=…`` sets the login cookie (the printed login URL).
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.api import estop, health, jobs, leases, runs
+from server.auth import COOKIE, AuthError, LeaseError
+from server.jobs import JobError
+from server.rigs.base import RigBusy
+from server.runtime import RigFactory, Runtime, build_runtime
+from server.settings import Settings
+
+FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "body"
+        parts.append(f"{loc}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts)
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(
+            status_code=422,
+            content={
+                "detail": _validation_message(exc),
+                "errors": jsonable_encoder(exc.errors()[:20], custom_encoder={Exception: str}),
+            },
+        )
+
+    @app.exception_handler(AuthError)
+    async def _auth(request: Request, exc: AuthError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
+        return JSONResponse(
+            status_code=exc.status, content={"detail": exc.message}, headers=headers
+        )
+
+    @app.exception_handler(LeaseError)
+    async def _lease(request: Request, exc: LeaseError) -> JSONResponse:
+        return JSONResponse(status_code=409, content={"detail": exc.message})
+
+    @app.exception_handler(RigBusy)
+    async def _busy(request: Request, exc: RigBusy) -> JSONResponse:
+        return JSONResponse(status_code=409, content={"detail": str(exc)})
+
+    @app.exception_handler(JobError)
+    async def _job(request: Request, exc: JobError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": str(exc)})
+
+    @app.exception_handler(ValueError)
+    async def _value(request: Request, exc: ValueError) -> JSONResponse:
+        # Models and rigs validate their inputs with ValueErrors that say what is wrong.
+        return JSONResponse(status_code=422, content={"detail": str(exc)})
+
+
+def default_rig_factory() -> RigFactory:
+    from server.rigs.registry import build_rigs
+
+    return build_rigs
+
+
+def create_app(
+    settings: Settings,
+    *,
+    rig_factory: RigFactory | None = None,
+    frontend_dir: Path | None = FRONTEND,
+) -> FastAPI:
+    """The application for ``settings``; ``rig_factory`` builds the rigs (default: from the
+    ``[server.rigs]`` modes, sim or hardware)."""
+    factory = rig_factory if rig_factory is not None else default_rig_factory()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        runtime = build_runtime(settings, factory)
+        app.state.runtime = runtime
+        try:
+            yield
+        finally:
+            app.state.runtime = None
+            runtime.close()
+
+    app = FastAPI(
+        title="softmag",
+        summary="Control station for the soft arm and the magnetic rig",
+        version="0.1.0",
+        lifespan=lifespan,
+        openapi_tags=[
+            {"name": "health", "description": "status of the station, event log"},
+            {"name": "estop", "description": "emergency stop of both rigs"},
+            {"name": "leases", "description": "one operator controls a rig at a time"},
+            {"name": "magnetic", "description": "the four-coil magnetic rig"},
+            {"name": "soft", "description": "the two-segment soft arm"},
+            {"name": "runs", "description": "recorded runs, export and comparison"},
+            {"name": "jobs", "description": "long jobs with progress"},
+        ],
+    )
+    _install_error_handlers(app)
+    for module in (health, estop, leases, runs, jobs):
+        app.include_router(module.router, prefix="/api")
+    from server.streams import router as ws_router
+
+    app.include_router(ws_router)
+
+    @app.middleware("http")
+    async def login_cookie(request: Request, call_next: Any) -> Any:
+        response = await call_next(request)
+        token = request.query_params.get("token")
+        runtime: Runtime | None = getattr(request.app.state, "runtime", None)
+        if token and runtime is not None and runtime.tokens.role_of(token) is not None:
+            response.set_cookie(COOKIE, token, httponly=True, samesite="strict")
+        return response
+
+    if frontend_dir is not None and (frontend_dir / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=frontend_dir, html=True), name="frontend")
+    return app

@@ -1,0 +1,228 @@
+"""What every rig is to the server: loops on threads, a live state, runs, a safe state, an e-stop.
+
+A concrete rig (:mod:`server.rigs.magnetic_rig`, :mod:`server.rigs.soft_rig`) owns its devices and
+loop objects, and gives this base three things: its :class:`LoopThread` objects, a ``safe()`` that
+puts the devices in the safe state from any thread, and snapshots of its live state (JSON-ready
+dicts in edge units) published from the loop thread to :attr:`Rig.state`.
+
+Runs. A rig records at most one run at a time: :meth:`Rig.open_run` registers it with the run
+store and from then on the loop thread appends a sample row each cycle (:meth:`Rig.record`); the
+run ends as "completed", "stopped" (operator), "estop" or "fault" (loop exception), always through
+:meth:`Rig.close_run`, so every run that ends while the process lives is stored with its outcome.
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from server.events import EventLog
+from server.loops.thread import LatestCell, LoopThread
+from server.store import RunStore
+
+
+class RigBusy(ValueError):
+    """The command conflicts with the rig's state (a run in progress, e-stop latched)."""
+
+
+@dataclass(frozen=True)
+class ActiveRun:
+    id: int
+    kind: str
+    model: str | None
+    path: str | None
+    started_at: float  # time.time()
+    n_columns: int
+
+
+class Rig(abc.ABC):
+    """Base of both rigs (see the module docstring)."""
+
+    name: str = ""
+
+    def __init__(
+        self, *, mode: str, store: RunStore, events: EventLog, config_hash: str, seed: int | None
+    ) -> None:
+        self.mode = mode
+        self.store = store
+        self.events = events
+        self.config_hash = config_hash
+        self.seed = seed
+        self.state: LatestCell[dict[str, Any]] = LatestCell()
+        self.loops: dict[str, LoopThread] = {}
+        self._run: ActiveRun | None = None
+        self._run_lock = threading.RLock()
+        self._latched = False
+        self._estop_reason: str | None = None
+        self._faults: list[dict[str, Any]] = []
+
+    # ---------------------------------------------------------------- to be provided
+    @abc.abstractmethod
+    def safe(self) -> None:
+        """Put every actuator in its safe state now (idempotent, any thread)."""
+
+    # ---------------------------------------------------------------- life cycle
+    def add_loop(self, loop: LoopThread) -> LoopThread:
+        loop.add_fault_listener(self._on_loop_fault)
+        self.loops[loop.name] = loop
+        return loop
+
+    def start(self) -> None:
+        for loop in self.loops.values():
+            loop.start()
+
+    def stop(self) -> None:
+        """End any run as "stopped", make the rig safe, stop the loops."""
+        self.close_run("stopped", {"reason": "server shutdown"})
+        for loop in self.loops.values():
+            loop.hold()
+        self.safe()
+        for loop in self.loops.values():
+            loop.stop()
+        self.safe()
+
+    # ---------------------------------------------------------------- safety
+    @property
+    def latched(self) -> bool:
+        return self._latched
+
+    def estop(self, reason: str) -> int | None:
+        """Safe state, latched: loops held (they keep sensing, never actuate), any run ended as
+        "estop". Returns the id of the run it ended, if any."""
+        self._latched = True
+        self._estop_reason = reason
+        for loop in self.loops.values():
+            loop.hold()
+        self.safe()
+        ended = self.close_run("estop", {"reason": reason})
+        # A cycle that was mid-flight when the hold came may have commanded once more: wait for
+        # it to end (its idle successor re-asserts the safe state every period) and repeat.
+        for loop in self.loops.values():
+            loop.wait_cycles(1, timeout=0.5)
+        self.safe()
+        return ended
+
+    def reset_estop(self) -> None:
+        """Unlatch: loops resume from a clean state (no run is resumed)."""
+        self.on_reset()
+        self._latched = False
+        self._estop_reason = None
+        for loop in self.loops.values():
+            if not loop.faulted:
+                loop.release()
+
+    def on_reset(self) -> None:  # noqa: B027 (an optional hook, empty by default)
+        """Rig hook before the loops resume after an e-stop (e.g. clear set-points, PID state)."""
+
+    def require_ready(self) -> None:
+        """RigBusy unless commands may move the rig now."""
+        if self._latched:
+            raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
+        for loop in self.loops.values():
+            if loop.faulted:
+                raise RigBusy(f"loop {loop.name} is in fault ({loop.fault}); clear the fault first")
+
+    def clear_faults(self) -> None:
+        """Resume faulted loops (after the cause was dealt with); not while e-stop is latched."""
+        if self._latched:
+            raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
+        self.on_reset()
+        for loop in self.loops.values():
+            loop.clear_fault()
+            loop.release()
+        self._faults.clear()
+
+    def _on_loop_fault(self, loop_name: str, message: str) -> None:
+        # On the loop thread, right after LoopThread called safe() through on_fault.
+        self._faults.append({"loop": loop_name, "message": message, "t_unix_s": time.time()})
+        del self._faults[:-20]
+        self.close_run("fault", {"fault": message})
+        self.events.emit("error", self.name, f"loop {loop_name} fault: {message}")
+
+    def on_loop_exception(self, exc: BaseException) -> None:
+        """``on_fault`` for this rig's loops: the safe state."""
+        self.safe()
+
+    # ---------------------------------------------------------------- runs
+    @property
+    def active_run(self) -> ActiveRun | None:
+        return self._run
+
+    def open_run(
+        self,
+        *,
+        kind: str,
+        model: str | None,
+        path: str | None,
+        params: dict,
+        columns: list[str],
+    ) -> int:
+        """Register a run with the store; RigBusy if one is already recording."""
+        with self._run_lock:
+            if self._run is not None:
+                raise RigBusy(
+                    f"run {self._run.id} is in progress on rig '{self.name}'; stop it first"
+                )
+            run_id = self.store.start_run(
+                rig=self.name,
+                kind=kind,
+                model=model,
+                path=path,
+                params=params,
+                config_hash=self.config_hash,
+                seed=self.seed,
+                columns=columns,
+            )
+            self._run = ActiveRun(
+                id=run_id,
+                kind=kind,
+                model=model,
+                path=path,
+                started_at=time.time(),
+                n_columns=len(columns),
+            )
+        self.events.emit(
+            "info", self.name, f"run {run_id} started ({kind}, {model}, {path})", run_id=run_id
+        )
+        return run_id
+
+    def record(self, row: np.ndarray) -> None:
+        """Append one sample row to the active run (no-op without one). Loop thread."""
+        run = self._run
+        if run is not None:
+            try:
+                self.store.append(run.id, row)
+            except ValueError:
+                pass  # the run was closed by another thread between the check and the append
+
+    def close_run(self, outcome: str, summary: dict | None = None) -> int | None:
+        """End the active run with ``outcome``; returns its id (None if none was active)."""
+        with self._run_lock:
+            run = self._run
+            if run is None:
+                return None
+            self._run = None
+            self.store.finish_run(run.id, outcome, summary)
+        level = "info" if outcome in ("completed", "stopped") else "warning"
+        self.events.emit(level, self.name, f"run {run.id} ended: {outcome}", run_id=run.id)
+        return run.id
+
+    # ---------------------------------------------------------------- status
+    def status(self) -> dict[str, Any]:
+        run = self._run
+        return {
+            "rig": self.name,
+            "mode": self.mode,
+            "estop_latched": self._latched,
+            "estop_reason": self._estop_reason,
+            "loops": {name: loop.stats().as_dict() for name, loop in self.loops.items()},
+            "faults": list(self._faults),
+            "active_run": None
+            if run is None
+            else {"id": run.id, "kind": run.kind, "model": run.model, "path": run.path},
+        }

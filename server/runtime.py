@@ -1,0 +1,100 @@
+"""Everything one server process owns, built and torn down together by the app's lifespan.
+
+The :class:`Runtime` holds the settings, the run store, the event log, the rigs (with their loop
+threads), the e-stop, the access tokens and leases, the job manager and the viser scenes. The app
+factory builds it before the first request and closes it after the last; tests build one around
+their own rigs.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from server.auth import Leases, Tokens
+from server.estop import EStop
+from server.events import EventLog
+from server.jobs import JobManager
+from server.rigs.base import Rig
+from server.settings import Settings
+from server.store import RunStore
+
+RIG_NAMES = ("magnetic", "soft")
+
+RigFactory = Callable[[Settings, RunStore, EventLog], dict[str, Rig]]
+
+
+@dataclass
+class Runtime:
+    settings: Settings
+    store: RunStore
+    events: EventLog
+    rigs: dict[str, Rig]
+    estop: EStop
+    tokens: Tokens
+    leases: Leases
+    jobs: JobManager
+    extras: dict[str, Any] = field(default_factory=dict)  # viser scenes, job kinds' state
+    _closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def on_close(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` at shutdown (before the rigs stop), last registered first."""
+        self._closers.append(fn)
+
+    def close(self) -> None:
+        """Jobs cancelled, rigs safe and stopped (runs ended "stopped"), store flushed, closed."""
+        for fn in reversed(self._closers):
+            try:
+                fn()
+            except Exception as exc:
+                self.events.emit("error", "server", f"shutdown step failed: {exc!r}")
+        self.jobs.shutdown()
+        for rig in self.rigs.values():
+            try:
+                rig.stop()
+            except Exception as exc:
+                self.events.emit("error", rig.name, f"stop failed: {exc!r}")
+        self.store.close()
+
+
+def build_runtime(settings: Settings, rig_factory: RigFactory) -> Runtime:
+    """Open the store, build and start the rigs, and wire safety, access and jobs around them."""
+    sys.setswitchinterval(settings.gil_switch_interval_s)
+    store = RunStore(settings.store_file, flush_interval_s=settings.store_flush_interval_s)
+    events = EventLog(settings.event_log_size)
+    try:
+        rigs = rig_factory(settings, store, events)
+    except BaseException:
+        store.close()
+        raise
+    tokens = Tokens(settings.viewer_token, settings.operator_token)
+
+    def lease_event(rig: str, what: str, holder: str) -> None:
+        events.emit("info", "leases", f"lease of {rig} {what} ({holder})", rig=rig)
+
+    leases = Leases(settings.lease_timeout_s, RIG_NAMES, on_change=lease_event)
+    runtime = Runtime(
+        settings=settings,
+        store=store,
+        events=events,
+        rigs=rigs,
+        estop=EStop(rigs, events),
+        tokens=tokens,
+        leases=leases,
+        jobs=JobManager(store, events, settings.job_workers),
+    )
+    started: list[Rig] = []
+    try:
+        for rig in rigs.values():
+            rig.start()
+            started.append(rig)
+    except BaseException:
+        for rig in started:
+            rig.stop()
+        store.close()
+        raise
+    modes = ", ".join(f"{n}={r.mode}" for n, r in rigs.items()) or "none"
+    events.emit("info", "server", f"started; rigs: {modes}")
+    return runtime

@@ -1,0 +1,109 @@
+"""The server's settings: the ``server`` section of the merged configuration, validated.
+
+:func:`settings_from_config` reads the tree that :func:`server.config.load_config` merged
+(defaults ← user file ← ``SOFTMAG__server__<key>`` overrides); the two access tokens may also come
+from ``SOFTMAG_VIEWER_TOKEN`` / ``SOFTMAG_OPERATOR_TOKEN``, which win over the file. Every default
+is in ``server/defaults/server.toml``; this module holds none of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from server.config import config_hash, load_config
+
+
+class RigModes(BaseModel):
+    """Which implementation drives each rig."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    magnetic: Literal["sim", "hw", "off"]
+    soft: Literal["sim", "hw", "off"]
+    seed: int
+
+
+class EStopSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    soft_valves: Literal["vent", "hold"]
+
+
+class _TokenEnv(BaseSettings):
+    """Only the two tokens are read from the environment directly (the Jupyter-like names)."""
+
+    model_config = SettingsConfigDict(env_prefix="SOFTMAG_", extra="ignore")
+    viewer_token: str = ""
+    operator_token: str = ""
+
+
+class Settings(BaseModel):
+    """Validated server settings (see ``server/defaults/server.toml`` for the meaning of each)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    host: str
+    port: int = Field(ge=0, le=65535)
+    viser_host: str
+    viser_port: int = Field(ge=0, le=65535)
+    viser_enabled: bool
+    viser_update_hz: float = Field(gt=0, le=200)
+    viewer_token: str
+    operator_token: str
+    lease_timeout_s: float = Field(gt=0)
+    stream_rate_hz: float = Field(gt=0)
+    stream_rate_max_hz: float = Field(gt=0)
+    ws_send_timeout_s: float = Field(gt=0)
+    event_log_size: int = Field(ge=10)
+    store_path: str
+    store_flush_interval_s: float = Field(gt=0, le=0.2)
+    job_workers: int = Field(ge=1, le=8)
+    gil_switch_interval_s: float = Field(gt=0, le=0.1)
+    max_path_points: int = Field(ge=2)
+    rigs: RigModes
+    estop: EStopSettings
+    # The whole merged tree, for the rigs' own sections, and its hash (stored with every run).
+    config: dict[str, Any] = Field(default_factory=dict, repr=False)
+    config_hash: str = ""
+
+    @field_validator(
+        "viser_update_hz", "lease_timeout_s", "stream_rate_hz", "stream_rate_max_hz",
+        "ws_send_timeout_s", "store_flush_interval_s", "gil_switch_interval_s",
+    )  # fmt: skip
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+    @property
+    def store_file(self) -> Path:
+        return Path(self.store_path).expanduser()
+
+    def with_overrides(self, **changes: Any) -> Settings:
+        """A copy with some fields replaced (CLI flags), validated again."""
+        data = self.model_dump()
+        data.update({k: v for k, v in changes.items() if v is not None})
+        return Settings.model_validate(data)
+
+
+def settings_from_config(tree: dict[str, Any], environ: dict[str, str] | None = None) -> Settings:
+    """Settings from a merged configuration tree (tokens: environment over file)."""
+    section = dict(tree["server"])
+    env = _TokenEnv(_env_file=None) if environ is None else _TokenEnv.model_validate(
+        {k.removeprefix("SOFTMAG_").lower(): v for k, v in environ.items()
+         if k in ("SOFTMAG_VIEWER_TOKEN", "SOFTMAG_OPERATOR_TOKEN")}
+    )  # fmt: skip
+    if env.viewer_token:
+        section["viewer_token"] = env.viewer_token
+    if env.operator_token:
+        section["operator_token"] = env.operator_token
+    return Settings.model_validate({**section, "config": tree, "config_hash": config_hash(tree)})
+
+
+def load_settings(path: str | Path | None = None) -> Settings:
+    """Settings from the packaged defaults, a user file and the environment."""
+    return settings_from_config(load_config(path))

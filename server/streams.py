@@ -1,0 +1,222 @@
+"""Websocket streams under /ws: each rig's live state, the event log, job progress.
+
+``/ws/{rig}?token=…[&rate_hz=…][&lease=…]`` sends the rig's latest state at the client's rate
+(default ``stream_rate_hz``, 50 Hz), one JSON text message each::
+
+    {"type": "state", "rig": "soft", "seq": 1234, "state": {...}}
+
+``seq`` is the snapshot's version: a client that cannot keep up simply sees it jump. Every client
+has its own sender task that sends only the newest snapshot and only after its previous message
+was accepted by the socket, so a slow client never builds a backlog and never delays another
+client or a loop (snapshots are encoded once per version, shared by all clients). A client whose
+socket accepts nothing for ``ws_send_timeout_s`` is dropped. An operator passing ``lease=<id>``
+ties the rig's lease to this connection: it holds while the socket is open and is released when
+it closes.
+
+``/ws/events?token=…[&after_id=N]`` sends ``{"type": "events", "events": [...], "missed": k}``
+with every new event (``missed`` counts those that fell off the log before they could be sent).
+``/ws/jobs?token=…`` sends ``{"type": "jobs", "jobs": [...]}`` whenever a job's progress or status
+changes.
+
+Authentication: token as query parameter ``token``, ``softmag_token`` cookie, or header; without a
+valid one the handshake is refused (HTTP 403, close code 1008).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import threading
+from typing import Any
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from server.auth import OPERATOR, AuthError, authenticate, token_from
+from server.runtime import Runtime
+from server.store import json_safe
+
+router = APIRouter(tags=["streams"])
+
+
+class StateEncoder:
+    """Encodes each rig's snapshots to JSON text once per version."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._cache: dict[str, tuple[int, str | None]] = {}
+
+    def encoded(self, rig_name: str, cell: Any) -> tuple[int, str | None]:
+        version, value = cell.get()
+        with self._lock:
+            cached = self._cache.get(rig_name)
+            if cached is not None and cached[0] == version:
+                return cached
+        text = None
+        if value is not None:
+            text = json.dumps(
+                {"type": "state", "rig": rig_name, "seq": version, "state": json_safe(value)},
+                allow_nan=False,
+                separators=(",", ":"),
+            )
+        with self._lock:
+            self._cache[rig_name] = (version, text)
+        return version, text
+
+
+def _runtime(ws: WebSocket) -> Runtime | None:
+    return getattr(ws.app.state, "runtime", None)
+
+
+async def _admit(ws: WebSocket) -> tuple[Runtime, str] | None:
+    runtime = _runtime(ws)
+    if runtime is None:
+        await ws.close(code=1013)
+        return None
+    token = token_from(ws.headers, ws.cookies, ws.query_params)
+    try:
+        who = authenticate(runtime.tokens, token)
+    except AuthError:
+        await ws.close(code=1008, reason="a valid token is required")
+        return None
+    return runtime, who.role
+
+
+async def _receive_until_closed(ws: WebSocket) -> None:
+    """Consume (and ignore) client messages until the client goes away."""
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+        while True:
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+
+
+def _rate(ws: WebSocket, runtime: Runtime) -> float | None:
+    raw = ws.query_params.get("rate_hz")
+    if raw is None:
+        return runtime.settings.stream_rate_hz
+    try:
+        rate = float(raw)
+    except ValueError:
+        return None
+    if not math.isfinite(rate) or not (0 < rate <= runtime.settings.stream_rate_max_hz):
+        return None
+    return rate
+
+
+async def _paced(ws: WebSocket, period: float, timeout: float, next_message) -> None:
+    """Send ``next_message()`` (None = nothing new) every ``period`` s until the client leaves."""
+    loop = asyncio.get_running_loop()
+    receiver = asyncio.create_task(_receive_until_closed(ws))
+    try:
+        next_t = loop.time()
+        while not receiver.done():
+            text = next_message()
+            if text is not None:
+                await asyncio.wait_for(ws.send_text(text), timeout)
+            next_t += period
+            delay = next_t - loop.time()
+            if delay < 0:  # fell behind (slow socket): no burst to catch up
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.wait({receiver}, timeout=delay)
+    except (WebSocketDisconnect, TimeoutError, RuntimeError, OSError):
+        pass
+    except Exception as exc:  # uvicorn's ClientDisconnected and friends
+        if "Disconnect" not in type(exc).__name__:
+            raise
+    finally:
+        receiver.cancel()
+        with contextlib.suppress(Exception):
+            await ws.close()
+
+
+@router.websocket("/ws/events")
+async def events_stream(ws: WebSocket) -> None:
+    admitted = await _admit(ws)
+    if admitted is None:
+        return
+    runtime, _role = admitted
+    try:
+        last = int(ws.query_params.get("after_id", "0"))
+    except ValueError:
+        await ws.close(code=1008, reason="after_id must be an integer")
+        return
+    await ws.accept()
+    state = {"last": max(0, last)}
+
+    def next_message() -> str | None:
+        events, missed = runtime.events.since(state["last"], limit=200)
+        if not events and not missed:
+            return None
+        if events:
+            state["last"] = events[-1]["id"]
+        return json.dumps(
+            {"type": "events", "events": json_safe(events), "missed": missed}, allow_nan=False
+        )
+
+    await _paced(ws, 0.05, runtime.settings.ws_send_timeout_s, next_message)
+
+
+@router.websocket("/ws/jobs")
+async def jobs_stream(ws: WebSocket) -> None:
+    admitted = await _admit(ws)
+    if admitted is None:
+        return
+    runtime, _role = admitted
+    await ws.accept()
+    seen: dict[int, tuple] = {}
+
+    def next_message() -> str | None:
+        changed = []
+        for job in runtime.jobs.list()[:50]:
+            key = (job["status"], round(job["progress"], 3), job["message"])
+            if seen.get(job["id"]) != key:
+                seen[job["id"]] = key
+                changed.append(job)
+        if not changed:
+            return None
+        return json.dumps({"type": "jobs", "jobs": json_safe(changed)}, allow_nan=False)
+
+    await _paced(ws, 0.2, runtime.settings.ws_send_timeout_s, next_message)
+
+
+@router.websocket("/ws/{rig_name}")
+async def rig_stream(ws: WebSocket, rig_name: str) -> None:
+    admitted = await _admit(ws)
+    if admitted is None:
+        return
+    runtime, role = admitted
+    rig = runtime.rigs.get(rig_name)
+    if rig is None:
+        await ws.close(code=1008, reason=f"no rig {rig_name!r} in this server")
+        return
+    rate = _rate(ws, runtime)
+    if rate is None:
+        await ws.close(
+            code=1008,
+            reason=f"rate_hz must be a number in (0, {runtime.settings.stream_rate_max_hz}]",
+        )
+        return
+    lease_id = ws.query_params.get("lease")
+    if lease_id is not None:
+        if role != OPERATOR or not runtime.leases.pin(rig_name, lease_id):
+            await ws.close(code=1008, reason=f"not a valid lease of rig '{rig_name}'")
+            return
+    encoder: StateEncoder = runtime.extras.setdefault("state_encoder", StateEncoder())
+    await ws.accept()
+    sent = {"seq": -1}
+
+    def next_message() -> str | None:
+        version, text = encoder.encoded(rig_name, rig.state)
+        if text is None or version == sent["seq"]:
+            return None
+        sent["seq"] = version
+        return text
+
+    try:
+        await _paced(ws, 1.0 / rate, runtime.settings.ws_send_timeout_s, next_message)
+    finally:
+        if lease_id is not None:
+            runtime.leases.unpin(rig_name, lease_id)
