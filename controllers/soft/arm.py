@@ -36,6 +36,8 @@ class SegmentParams:
     bellows_pressure, bellows_length : tuple of float
         Calibration points of natural length against absolute pressure, Pa and m, pressure
         increasing. The smallest and largest length bound L in the IK.
+    bellows_rest_pressure : float
+        Absolute pressure at which the bellows has its rest (natural) length, Pa.
     motor_kind : str
         ``"slide"`` (stepper on a linear slide, steps) or ``"winder"`` (STS3215 winder, counts).
     motor_units_per_m : float
@@ -55,6 +57,7 @@ class SegmentParams:
     theta_max: float
     bellows_pressure: tuple[float, ...]
     bellows_length: tuple[float, ...]
+    bellows_rest_pressure: float
     motor_kind: str
     motor_units_per_m: float
     zero_length: float
@@ -204,6 +207,7 @@ def _segment(name: str, table: Mapping[str, Any]) -> SegmentParams:
         theta_max=float(_require(table, "theta_max_rad", name)),
         bellows_pressure=pressure,
         bellows_length=length,
+        bellows_rest_pressure=float(_require(bellows, "rest_pressure_pa", f"{name}.bellows")),
         motor_kind=str(kind),
         motor_units_per_m=units,
         zero_length=float(_require(motor, "zero_length_m", f"{name}.motor")),

@@ -1,0 +1,96 @@
+"""Bellows natural length against absolute chamber pressure, per segment.
+
+Paper 001, section 3.1: the length "changes linearly with pressure", C1 25.5–35.5 cm (rest
+28.3 cm) and C2 13.8–38.9 cm (rest 24.8 cm) over set pressures printed as "0.96–1.2 MPa", with
+"about 1.01 MPa" at balance. We read these as 96–120 kPa absolute with rest at 101 kPa (≈ one
+atmosphere; see design/reference.md).
+
+Calibration. The rest lengths are not on the straight line through the end points (that line gives
+275.8 mm for C1 and 190.3 mm for C2 at 101 kPa), so no single line meets all three printed figures;
+a least-squares line misses them by up to 4.3 mm (C1) and 34.6 mm (C2). We use the piecewise-linear
+curve through the calibration points in config — by default (96 kPa, min), (101 kPa, rest),
+(120 kPa, max) — which is linear on each side of rest, meets every printed figure, keeps "natural
+length at atmospheric pressure" (Fig. 6b) and reproduces the printed ratios. Giving two points in
+config makes it a single line.
+
+Outside the calibrated pressures the bellows is taken to saturate at its end lengths (it cannot
+be compressed or extended further by pressure alone); asking for a length outside the calibrated
+range is an error unless clipping is requested.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.soft.arm import SegmentParams
+
+
+def natural_length(pressure_pa: np.ndarray, segment: SegmentParams) -> np.ndarray:
+    """Natural (unloaded) bellows length at an absolute chamber pressure.
+
+    Parameters
+    ----------
+    pressure_pa : array_like, shape (...)
+        Absolute pressure, Pa.
+    segment : SegmentParams
+        Its ``bellows_pressure``/``bellows_length`` calibration points.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Length, m, saturating at the end points outside the calibrated pressures.
+    """
+    p = np.asarray(pressure_pa, dtype=float)
+    if not np.all(np.isfinite(p)):
+        raise ValueError("pressure_pa must be finite")
+    return np.interp(p, segment.bellows_pressure, segment.bellows_length)
+
+
+def pressure_for_length(
+    length_m: np.ndarray, segment: SegmentParams, clip: bool = False
+) -> np.ndarray:
+    """Absolute set pressure that gives a natural length (inverse of :func:`natural_length`).
+
+    Parameters
+    ----------
+    length_m : array_like, shape (...)
+        Desired length, m.
+    segment : SegmentParams
+    clip : bool
+        Clip lengths into the calibrated range instead of raising.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Pressure, Pa.
+
+    Raises
+    ------
+    ValueError
+        A length outside [min, max] of the calibration (and ``clip`` False).
+    """
+    L = np.asarray(length_m, dtype=float)
+    lo, hi = segment.length_min, segment.length_max
+    if not np.all(np.isfinite(L)):
+        raise ValueError("length_m must be finite")
+    if not clip and (np.any(L < lo) or np.any(L > hi)):
+        raise ValueError(
+            f"segment {segment.name}: length must be within the bellows range "
+            f"[{lo:.4f}, {hi:.4f}] m, got {np.min(L):.4f}..{np.max(L):.4f} m"
+        )
+    return np.interp(np.clip(L, lo, hi), segment.bellows_length, segment.bellows_pressure)
+
+
+def rest_length(segment: SegmentParams) -> float:
+    """Natural length at the rest (atmospheric) pressure ``bellows_rest_pressure``, m."""
+    return float(natural_length(segment.bellows_rest_pressure, segment))
+
+
+def compression_ratio(segment: SegmentParams) -> float:
+    """Shortest length over the rest length (the paper: C1 90.10 %, C2 55.65 %)."""
+    return segment.length_min / rest_length(segment)
+
+
+def extension_ratio(segment: SegmentParams) -> float:
+    """Longest length over the rest length (the paper: C1 125.44 %, C2 156.85 %)."""
+    return segment.length_max / rest_length(segment)
