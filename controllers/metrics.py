@@ -151,7 +151,14 @@ def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
     b = _check_points("b", b)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"a and b must have the same point dimension, got {a.shape}, {b.shape}")
-    return float(dtw_ndim.distance(np.ascontiguousarray(a), np.ascontiguousarray(b)))
+    return float(
+        dtw_ndim.distance(
+            np.ascontiguousarray(a),
+            np.ascontiguousarray(b),
+            inner_dist="squared euclidean",
+            use_c=True,
+        )
+    )
 
 
 def mean_pairwise_dtw(trials: np.ndarray) -> float:
