@@ -98,6 +98,9 @@ class DipoleModel:
         self.moments = moments
         self.name = name
         self.n_coils = positions.shape[0]
+        self._positions_t = np.ascontiguousarray(positions.T)  # (3, k) for the fast path
+        self._moments_t = np.ascontiguousarray(moments.T)
+        self._minus_z = -positions[:, 2]
 
     @classmethod
     def ideal(cls, coils: Sequence[Coil], name: str = "dipole:ideal") -> DipoleModel:
@@ -118,3 +121,48 @@ class DipoleModel:
         b, g = dipole_field_and_gradient(check_points(points), self.positions, self.moments)
         assert g is not None
         return b, g
+
+    def weighted_planar_sums(
+        self, xy: np.ndarray, b_weight: float, g_weight: np.ndarray
+    ) -> np.ndarray:
+        """Summed in-plane field and moment-contracted gradient over points (actuation fast path).
+
+        Parameters
+        ----------
+        xy : ndarray, shape (m, 2)
+            Points on the plane z = 0, m (not validated: the caller guarantees it).
+        b_weight : float
+            Weight of every point's field.
+        g_weight : ndarray, shape (2,)
+            Vector w contracting every point's gradient: row j sums ``w_i · ∂B_i/∂x_j``.
+
+        Returns
+        -------
+        ndarray, shape (4, n_coils)
+            ``[b_w Σ B_x, b_w Σ B_y, Σ_p Σ_i w_i ∂B_i/∂x, Σ_p Σ_i w_i ∂B_i/∂y]``, using
+            Σ_i w_i ∂B_i/∂x_j =
+            3μ0/(4π r⁵) [(w·m) r_j + (w·r) m_j + (m·r) w_j − 5 (m·r)(w·r) r_j/r²].
+        """
+        mom = self._moments_t  # (3, k)
+        r = np.empty((3, xy.shape[0], self.n_coils))  # components first: fewer, larger ops
+        np.subtract(xy.T[:, :, None], self._positions_t[:2, None, :], out=r[:2])
+        r[2] = self._minus_z
+        r2 = (r * r).sum(axis=0)  # (m, k)
+        inv_r2 = 1.0 / r2
+        c = MU0_OVER_4PI * inv_r2 * np.sqrt(inv_r2)
+        mr = (r * mom[:, None, :]).sum(axis=0)
+        wr = g_weight[0] * r[0] + g_weight[1] * r[1]
+        wm = g_weight @ mom[:2]  # (k,)
+        rxy = r[:2]
+        out = np.empty((4, self.n_coils))
+        # field: Σ_p c [3 (m·r) r / r² − m]
+        a = (3.0 * b_weight) * c * mr * inv_r2
+        out[0:2] = (a * rxy).sum(axis=1) - (b_weight * c.sum(axis=0)) * mom[:2]
+        c3 = 3.0 * c * inv_r2
+        common = c3 * (wm - 5.0 * mr * wr * inv_r2)
+        out[2:4] = (
+            (common * rxy).sum(axis=1)
+            + (c3 * wr).sum(axis=0) * mom[:2]
+            + np.multiply.outer(g_weight, (c3 * mr).sum(axis=0))
+        )
+        return out

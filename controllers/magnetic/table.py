@@ -1,0 +1,214 @@
+"""Look-up-table field model on a regular planar grid (the paper's "FEA model").
+
+The table holds the unit-current field of every coil at the nodes of a square grid on the needle
+plane z = 0 (paper: 0.5 mm pitch). Built from the exact model or imported from an FEA export.
+
+Interpolation: B is bilinear in the four nodes around the point. Gradients are central differences
+on the grid, ``(B[i+1] − B[i−1]) / 2h`` as in the paper (second-order one-sided at the edge),
+evaluated at the nodes and interpolated bilinearly like B — so a lookup touches the point's cell
+and, through the differences, its cardinal neighbours, as the paper's lookup does. With
+``curl_free`` the in-plane gradient is symmetrised, ∂Bx/∂y = ∂By/∂x = their mean (the paper's
+curl-free assumption).
+
+The table is planar, so z-derivatives are not measured; they follow from Maxwell's source-free
+equations: ∂Bx/∂z = ∂Bz/∂x and ∂By/∂z = ∂Bz/∂y (∇×B = 0) and ∂Bz/∂z = −(∂Bx/∂x + ∂By/∂y)
+(∇·B = 0). Only the out-of-plane force uses them; the planar controller ignores it.
+
+Points outside the grid are clamped to its edge (the needle cannot leave the dish; the grid
+covers the dish with a margin for the voxels): use :meth:`TableModel.contains` to check.
+Points off the plane (z ≠ 0) are refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.magnetic.fields import check_points
+
+_Z_TOLERANCE = 1e-9  # m: "on the plane"
+
+
+def central_gradient(b: np.ndarray, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grid derivatives by central differences (second-order one-sided at the edges).
+
+    Parameters
+    ----------
+    b : ndarray, shape (ny, nx, ...)
+        Values on the grid, indexed [iy, ix].
+    pitch : float
+        Grid spacing, m.
+
+    Returns
+    -------
+    d_dx, d_dy : ndarray, shape (ny, nx, ...)
+        Per metre.
+    """
+    d_dy, d_dx = np.gradient(b, pitch, axis=(0, 1), edge_order=2)
+    return d_dx, d_dy
+
+
+def planar_gradient(b: np.ndarray, pitch: float, curl_free: bool) -> np.ndarray:
+    """Full 3×3 gradient on the plane from a planar table of B.
+
+    Parameters
+    ----------
+    b : ndarray, shape (ny, nx, n_coils, 3)
+        Unit-current field on the grid, T/A.
+    pitch : float
+        Grid spacing, m.
+    curl_free : bool
+        Symmetrise ∂Bx/∂y and ∂By/∂x.
+
+    Returns
+    -------
+    ndarray, shape (ny, nx, n_coils, 3, 3)
+        ``G[..., i, j] = dB_i/dx_j``, T/(A·m); the z column from ∇×B = 0 and ∇·B = 0.
+    """
+    d_dx, d_dy = central_gradient(b, pitch)
+    g = np.zeros((*b.shape, 3))
+    g[..., 0] = d_dx
+    g[..., 1] = d_dy
+    if curl_free:
+        mean = 0.5 * (g[..., 0, 1] + g[..., 1, 0])
+        g[..., 0, 1] = mean
+        g[..., 1, 0] = mean
+    g[..., 0, 2] = g[..., 2, 0]
+    g[..., 1, 2] = g[..., 2, 1]
+    g[..., 2, 2] = -(g[..., 0, 0] + g[..., 1, 1])
+    return g
+
+
+class TableModel:
+    """Gridded unit-current fields, a :class:`~controllers.magnetic.fields.FieldModel`.
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (nx,), (ny,)
+        Grid coordinates, m, increasing with one common pitch.
+    b : ndarray, shape (ny, nx, n_coils, 3)
+        B per ampere of each coil at the nodes on the plane z = 0, T/A, indexed [iy, ix].
+    curl_free : bool
+        Symmetrise the in-plane gradient (paper).
+    name : str
+        Model name.
+    """
+
+    def __init__(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        b: np.ndarray,
+        *,
+        curl_free: bool = True,
+        name: str = "fea",
+    ) -> None:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        b = np.asarray(b, dtype=float)
+        if x.ndim != 1 or y.ndim != 1 or len(x) < 3 or len(y) < 3:
+            raise ValueError("table axes x and y must be 1-D with at least 3 nodes each")
+        if b.ndim != 4 or b.shape[:2] != (len(y), len(x)) or b.shape[3] != 3:
+            raise ValueError(
+                f"table field must have shape (ny, nx, n_coils, 3) = ({len(y)}, {len(x)}, k, 3), "
+                f"got {b.shape}"
+            )
+        if not np.all(np.isfinite(b)):
+            raise ValueError("table field holds non-finite values")
+        pitch = float(x[1] - x[0])
+        for axis, values in (("x", x), ("y", y)):
+            steps = np.diff(values)
+            if np.any(steps <= 0) or np.abs(steps - pitch).max() > 1e-6 * pitch:
+                raise ValueError(f"table {axis} axis must be evenly spaced with pitch {pitch} m")
+        self.name = name
+        self.n_coils = b.shape[2]
+        self.x = x
+        self.y = y
+        self.b = b
+        self.pitch = pitch
+        self.curl_free = bool(curl_free)
+        self.gradient = planar_gradient(b, pitch, self.curl_free)
+        nx, ny = len(x), len(y)
+        # one row per node: the 3 field and 9 gradient components of every coil
+        values = np.concatenate(
+            [b, self.gradient.reshape(ny, nx, self.n_coils, 9)], axis=-1
+        )  # (ny, nx, k, 12)
+        self._values = np.ascontiguousarray(values.reshape(ny * nx, self.n_coils * 12))
+        # the components the planar actuation needs: Bx, By, Gxx, Gxy, Gyx, Gyy
+        planar = values[..., [0, 1, 3, 4, 6, 7]]
+        self._planar = np.ascontiguousarray(
+            np.moveaxis(planar, 2, 3).reshape(ny * nx, 6 * self.n_coils)
+        )
+        self._origin = np.array([x[0], y[0]])
+        self._inv_pitch = 1.0 / pitch
+        self._last = np.array([nx - 2, ny - 2])
+        self._nx = nx
+        self._corner = np.array([0, 1, nx, nx + 1])
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the grid, m."""
+        return float(self.x[0]), float(self.x[-1]), float(self.y[0]), float(self.y[-1])
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Whether points (n, 2|3) lie on the grid (not clamped), shape (n,) bool."""
+        p = check_points(points)
+        x0, x1, y0, y1 = self.bounds
+        return (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+
+    def _cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices of the 4 corner nodes (n, 4) and their bilinear weights (n, 4)."""
+        f = (xy - self._origin) * self._inv_pitch
+        np.maximum(f, 0.0, out=f)
+        np.minimum(f, self._last + 1, out=f)  # clamp onto the grid
+        i = np.minimum(f.astype(np.intp), self._last)
+        t = f - i
+        wx = np.empty((xy.shape[0], 2, 2))  # [point, axis, node 0 or 1]
+        wx[:, :, 1] = t
+        np.subtract(1.0, t, out=wx[:, :, 0])
+        w = (wx[:, 1, :, None] * wx[:, 0, None, :]).reshape(-1, 4)  # (iy, ix) order
+        flat = i[:, 1] * self._nx + i[:, 0]
+        return flat[:, None] + self._corner, w
+
+    def _planar_points(self, points: np.ndarray) -> np.ndarray:
+        p = check_points(points)
+        if np.abs(p[:, 2]).max(initial=0.0) > _Z_TOLERANCE:
+            raise ValueError("this table is planar (z = 0): points must have z = 0")
+        return p[:, :2]
+
+    def field_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """B (n, n_coils, 3) T/A and G (n, n_coils, 3, 3) T/(A·m), ``G[..., i, j] = dB_i/dx_j``."""
+        xy = self._planar_points(points)
+        idx, w = self._cells(xy)
+        v = np.einsum("nc,ncm->nm", w, self._values[idx]).reshape(len(xy), self.n_coils, 12)
+        return v[..., :3], v[..., 3:].reshape(len(xy), self.n_coils, 3, 3)
+
+    def field(self, points: np.ndarray) -> np.ndarray:
+        """B per unit current, (n, n_coils, 3) T/A at points (n, 2|3) m."""
+        return self.field_and_gradient(points)[0]
+
+    def weighted_planar_sums(
+        self, xy: np.ndarray, b_weight: float, g_weight: np.ndarray
+    ) -> np.ndarray:
+        """Summed in-plane field and moment-contracted gradient over points (actuation fast path).
+
+        Parameters
+        ----------
+        xy : ndarray, shape (m, 2)
+            Points on the plane, m (not validated: the caller guarantees shape and finiteness).
+        b_weight : float
+            Weight of every point's field.
+        g_weight : ndarray, shape (2,)
+            Vector w contracting every point's gradient: row j sums ``w_i · ∂B_i/∂x_j``.
+
+        Returns
+        -------
+        ndarray, shape (4, n_coils)
+            ``[b_w Σ B_x, b_w Σ B_y, Σ_p Σ_i w_i ∂B_i/∂x, Σ_p Σ_i w_i ∂B_i/∂y]``.
+        """
+        idx, w = self._cells(xy)
+        # all corners of all points at once: (6, n_coils) sums of Bx, By, Gxx, Gxy, Gyx, Gyy
+        s = (w.reshape(-1) @ self._planar.take(idx.reshape(-1), axis=0)).reshape(6, self.n_coils)
+        out = np.empty((4, self.n_coils))
+        np.multiply(b_weight, s[0:2], out=out[0:2])
+        out[2:4] = g_weight[0] * s[2:4] + g_weight[1] * s[4:6]
+        return out
