@@ -1,0 +1,223 @@
+"""Target paths for the needle: the paper's P1–P5 and user waypoint lists, timed by eq. 19.
+
+A path is a list of waypoints ``W_i = (x_i, y_i, θ_i)`` (m, m, rad; θ unwrapped, so a turn of
++2π is a full turn) followed by linear interpolation in time (paper eq. 19):
+
+    X_des(t) = W_{i−1} + (t − t_{i−1}) / (t_i − t_{i−1}) · (W_i − W_{i−1}),  t ∈ [t_{i−1}, t_i].
+
+The paper times segments by ``‖W_i − W_{i−1}‖ / v_des``, a norm that mixes metres and radians;
+we time each segment by whichever of its translation and its rotation takes longer:
+``t_i − t_{i−1} = max(‖p_i − p_{i−1}‖ / v_des, |θ_i − θ_{i−1}| / ω_des)`` (a pure translation moves
+at v_des, a pure turn at ω_des). A path starts with a hold of ``hold`` seconds at W_0 (the needle
+settles there first; the hold is not part of the tracking error).
+
+Standard paths (dimensions from ``magnetic_control.paths``; all inside the region where the whole
+needle fits the dish at any heading, r ≤ R_dish − L/2 − margin):
+
+- **P1** constant orientation, straight lines: along the 45° diagonal from (−a, −a) to (a, a)
+  heading 45° (the needle moves along its axis), a turn in place to 135°, then back along the same
+  diagonal to (−a, −a) heading 135° (moving sideways).
+- **P2** constant orientation circle near the coils: radius ``p2_radius`` about the centre, heading
+  fixed at 45°, one turn counter-clockwise from (r, 0), as a 72-gon.
+- **P3** pure rotation near each coil: at (d, 0), (0, d), (−d, 0), (0, −d) in turn the heading
+  sweeps ±``p3_sweep_deg`` about the direction perpendicular to that coil's axis (never along it:
+  singular) and returns; between sites the needle moves at that perpendicular heading.
+- **P4** rotated squares about the centre, three sizes: squares with vertices on the axes at radii
+  ``p4_radii`` (rotated 45° to the coil axes), each run counter-clockwise with the heading along
+  the edge (diagonal headings, away from the coil axes), turning in place at the corners; the next
+  square starts after a radial move along +x.
+- **P5** circles about the centre, three diameters ``p5_diameters``, heading along the tangent:
+  it passes the singular poses (on a coil axis, pointing along the other pair) the paper notes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+PATH_NAMES = ("P1", "P2", "P3", "P4", "P5")
+
+
+@dataclass(frozen=True)
+class PathLimits:
+    """What a path may ask of the needle.
+
+    Attributes
+    ----------
+    dish_radius, needle_length, margin : float
+        m; waypoints must satisfy r ≤ dish_radius − needle_length/2 − margin.
+    max_speed : float
+        m/s, largest v_des accepted.
+    max_angular_speed : float
+        rad/s, largest ω_des accepted.
+    """
+
+    dish_radius: float
+    needle_length: float
+    margin: float
+    max_speed: float
+    max_angular_speed: float
+
+    @property
+    def max_radius(self) -> float:
+        return self.dish_radius - self.needle_length / 2 - self.margin
+
+
+@dataclass(frozen=True)
+class Path:
+    """A timed path. ``times`` (m+1,) s from the start; ``waypoints`` (m+1, 3) m, m, rad."""
+
+    name: str
+    waypoints: np.ndarray
+    times: np.ndarray
+    hold: float
+
+    @property
+    def duration(self) -> float:
+        """Hold plus motion, s."""
+        return float(self.hold + self.times[-1])
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        """Target pose(s) at time(s) ``t`` s since the path started (hold included).
+
+        Returns
+        -------
+        ndarray, shape (3,) or (k, 3)
+            x, y m and heading rad (unwrapped); W_0 before the motion, W_m after it.
+        """
+        scalar = np.ndim(t) == 0
+        tt = np.atleast_1d(np.asarray(t, float)) - self.hold
+        out = np.column_stack([np.interp(tt, self.times, self.waypoints[:, k]) for k in range(3)])
+        return out[0] if scalar else out
+
+
+def path_from_waypoints(
+    waypoints: Sequence[Sequence[float]] | np.ndarray,
+    speed: float,
+    angular_speed: float,
+    limits: PathLimits,
+    *,
+    hold: float = 0.0,
+    name: str = "user",
+) -> Path:
+    """Validate waypoints and time them by eq. 19 (see module docstring).
+
+    Parameters
+    ----------
+    waypoints : array-like, shape (m+1, 3)
+        x, y in m and heading in rad (unwrapped), dish frame; at least two.
+    speed : float
+        v_des, m/s, in (0, limits.max_speed].
+    angular_speed : float
+        ω_des, rad/s, in (0, limits.max_angular_speed].
+    limits : PathLimits
+    hold : float
+        Seconds at W_0 before moving.
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad waypoint or parameter.
+    """
+    w = np.asarray(waypoints, dtype=float)
+    if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 2:
+        raise ValueError(
+            f"waypoints must have shape (m, 3) with m >= 2 (x m, y m, θ rad), got {w.shape}"
+        )
+    bad = np.nonzero(~np.all(np.isfinite(w), axis=1))[0]
+    if bad.size:
+        raise ValueError(f"waypoint {int(bad[0])} is not finite: {w[bad[0]].tolist()}")
+    r = np.hypot(w[:, 0], w[:, 1])
+    out = np.nonzero(r > limits.max_radius + 1e-12)[0]
+    if out.size:
+        i = int(out[0])
+        raise ValueError(
+            f"waypoint {i} at ({w[i, 0] * 1e3:.1f}, {w[i, 1] * 1e3:.1f}) mm is {r[i] * 1e3:.1f} mm "
+            f"from the centre; the needle fits only within {limits.max_radius * 1e3:.1f} mm"
+        )
+    if not (np.isfinite(speed) and 0 < speed <= limits.max_speed):
+        raise ValueError(
+            f"speed must be in (0, {limits.max_speed * 1e3:g}] mm/s, got {speed * 1e3:g} mm/s"
+        )
+    if not (np.isfinite(angular_speed) and 0 < angular_speed <= limits.max_angular_speed):
+        raise ValueError(
+            f"angular speed must be in (0, {np.degrees(limits.max_angular_speed):g}]"
+            f" deg/s, got {np.degrees(angular_speed):g} deg/s"
+        )
+    if not (np.isfinite(hold) and hold >= 0):
+        raise ValueError(f"hold must be >= 0 s, got {hold}")
+    step = np.diff(w, axis=0)
+    seg = np.maximum(np.hypot(step[:, 0], step[:, 1]) / speed, np.abs(step[:, 2]) / angular_speed)
+    keep = np.concatenate([[True], seg > 0])  # drop repeated waypoints (zero-length segments)
+    w = w[keep]
+    times = np.concatenate([[0.0], np.cumsum(seg[seg > 0])])
+    if times.size < 2:
+        raise ValueError("waypoints must not all be the same pose")
+    return Path(name=name, waypoints=w, times=times, hold=float(hold))
+
+
+def _circle(radius: float, start: float, turns: float, n: int) -> np.ndarray:
+    phi = start + np.linspace(0.0, 2 * np.pi * turns, round(n * abs(turns)) + 1)
+    return np.column_stack([radius * np.cos(phi), radius * np.sin(phi), phi])
+
+
+def standard_waypoints(name: str, geometry: Mapping[str, Any]) -> np.ndarray:
+    """Waypoints (m+1, 3) of P1–P5 (module docstring) from the ``paths`` config table."""
+    deg = np.pi / 180
+    if name == "P1":
+        a = float(geometry["p1_half_diagonal"]) / np.sqrt(2)
+        return np.array(
+            [[-a, -a, 45 * deg], [a, a, 45 * deg], [a, a, 135 * deg], [-a, -a, 135 * deg]]
+        )
+    if name == "P2":
+        r = float(geometry["p2_radius"])
+        c = _circle(r, 0.0, 1.0, 72)
+        c[:, 2] = 45 * deg
+        return c
+    if name == "P3":
+        d, sweep = float(geometry["p3_distance"]), float(geometry["p3_sweep_deg"]) * deg
+        pts = []
+        for k in range(4):
+            phi = k * np.pi / 2  # site on the axis of coil k (+x, +y, −x, −y)
+            perp = phi + np.pi / 2
+            x, y = d * np.cos(phi), d * np.sin(phi)
+            pts += [[x, y, perp], [x, y, perp + sweep], [x, y, perp - sweep], [x, y, perp]]
+        return np.array(pts)
+    if name == "P4":
+        pts = []
+        head = (
+            135 * deg
+        )  # edge (r, 0) → (0, r); the heading keeps turning (unwrapped) across squares
+        for r in geometry["p4_radii"]:
+            r = float(r)
+            corners = [(r, 0.0), (0.0, r), (-r, 0.0), (0.0, -r), (r, 0.0)]
+            for k in range(4):
+                (x0, y0), (x1, y1) = corners[k], corners[k + 1]
+                pts += [[x0, y0, head], [x1, y1, head]]
+                head += 90 * deg
+        return np.array(pts)
+    if name == "P5":
+        pts = []
+        for dia in geometry["p5_diameters"]:
+            c = _circle(float(dia) / 2, 0.0, 1.0, 72)
+            c[:, 2] += np.pi / 2  # tangent heading, counter-clockwise
+            pts.append(c)
+        return np.concatenate(pts)
+    raise ValueError(f"unknown path {name!r}; expected one of {', '.join(PATH_NAMES)}")
+
+
+def standard_path(name: str, paths_config: Mapping[str, Any], limits: PathLimits) -> Path:
+    """P1–P5 timed at the configured speeds (``paths`` table of ``magnetic_control``)."""
+    w = standard_waypoints(name, paths_config["geometry"])
+    speeds = paths_config["speed"]
+    return path_from_waypoints(
+        w,
+        float(speeds.get(name, speeds["default"])),
+        float(np.deg2rad(paths_config["angular_speed_deg"])),
+        limits,
+        hold=float(paths_config["hold"]),
+        name=name,
+    )

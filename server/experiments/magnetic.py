@@ -1,0 +1,313 @@
+"""The dipole-vs-FEA experiment of the magnetic paper, headless on the simulated rig.
+
+For every (path, model, trial): a fresh twin of seed ``base_seed + trial`` (as-built coils and all
+noise; the same seed for every model, so models are compared on the same rig), the needle placed
+near the path's first waypoint, a :class:`~server.loops.magnetic.MagneticLoop` on a
+:class:`~server.clock.VirtualClock` running the path to its end. Metrics over the path's motion
+(the initial hold excluded): position RMS of measured − target (what the paper's camera scored),
+the same from the twin's true pose, orientation RMS (wrapped), loop timing per stage.
+
+Trials run in at most two worker processes; each worker builds the field models once. Samples of
+every run come back to the parent, which writes them to the run store (one run per trial).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.magnetic.paths import PATH_NAMES, Path, standard_path
+from server.clock import VirtualClock
+from server.loops.magnetic import (
+    STAGES,
+    MagneticLoop,
+    controller_from_config,
+    path_limits,
+    wrap_angle,
+)
+from server.sim.magnetic.plant import as_built_table, nominal_coils, sim_magnetic_devices
+
+MODELS = ("dipole", "fea")
+
+# The paper's position RMS, mm (Sec. VII-A): dipole → FEA per path.
+PAPER_POSITION_RMS_MM = {
+    "P1": (1.8, 0.7),
+    "P2": (3.3, 1.1),
+    "P3": (1.2, 0.9),
+    "P4": (2.7, 1.7),
+    "P5": (5.7, 1.2),
+}
+# Paper Fig. 8 / Sec. VII-C, ms.
+PAPER_TIMING_MS = {
+    "localisation": 48.0,
+    "controller": 0.15,
+    "model": {"fea": 1.44, "dipole": 0.37},
+    "other": 1.8,
+}
+
+
+def field_model(name: str, config: Mapping[str, Any]) -> Any:
+    """The controller's field model ``name`` ("dipole", "fea", "exact") of the NOMINAL coils.
+
+    Uses :func:`server.magnetic_models.build_field_model` when present (the foundation's builder,
+    with its table file and dipole presets). Without it, the same models are built directly:
+    the ideal dipole (m = N·π⟨r²⟩ at the coil centre), the table tabulated from the exact model
+    on the configured grid, or the exact model itself.
+    """
+    try:
+        from server.magnetic_models import build_field_model
+    except ImportError:
+        build_field_model = None
+    if build_field_model is not None:
+        return build_field_model(name, config)
+    from controllers.magnetic.dipole import DipoleModel
+    from controllers.magnetic.exact import ExactCoilModel
+    from controllers.magnetic.table import TableModel
+
+    mag = config["magnetic"]
+    coils = nominal_coils(config)
+    base = name.split(":")[0]
+    if base == "dipole":
+        return DipoleModel.ideal(coils)
+    exact = ExactCoilModel(coils, n_radial=int(mag["exact"]["radial_nodes"]))
+    if base == "exact":
+        return exact
+    if base == "fea":
+        pitch, half = float(mag["table"]["pitch"]), float(mag["table"]["half_width"])
+        n = round(half / pitch)
+        axis = np.arange(-n, n + 1) * pitch
+        gx, gy = np.meshgrid(axis, axis)  # [iy, ix]
+        b = exact.field(np.column_stack([gx.ravel(), gy.ravel()]))
+        b = b.reshape(len(axis), len(axis), len(coils), 3)
+        return TableModel(axis, axis, b, curl_free=bool(mag["table"]["curl_free"]), name="fea")
+    raise ValueError(f"unknown field model {name!r}; expected dipole, fea or exact")
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One run: its identity, metrics (SI) and samples."""
+
+    path: str
+    model: str
+    trial: int
+    seed: int
+    position_rms: float  # m, measured vs target
+    true_position_rms: float  # m, twin's true pose vs target
+    orientation_rms: float  # rad
+    missed_frames: int
+    fault: bool
+    timing_mean: dict[str, float]  # s per stage
+    timing_std: dict[str, float]
+    loop_rate: float  # Hz of compute alone: 1 / mean(sum of stages)
+    columns: list[str]
+    samples: np.ndarray
+    sim_time: float
+
+
+def run_trial(
+    config: Mapping[str, Any],
+    model: Any,
+    model_name: str,
+    path: Path,
+    seed: int,
+    *,
+    trial: int = 0,
+    settle_extra: float = 0.0,
+) -> TrialResult:
+    """Run one path with one model on the twin of ``seed`` (module docstring)."""
+    sim = config["magnetic_sim"]
+    rng = np.random.default_rng([int(seed), 0xA6E7])
+    start = path.sample(0.0)
+    offset = rng.normal(0.0, float(sim["agent"]["initial_position_sigma"]), 2)
+    heading = start[2] + np.deg2rad(
+        rng.normal(0.0, float(sim["agent"]["initial_heading_sigma_deg"]))
+    )
+    clock = VirtualClock()
+    devices = sim_magnetic_devices(config, seed, clock, (start[:2] + offset, float(heading)))
+    controller = controller_from_config(config, model_name)
+    loop = MagneticLoop(devices, controller, model, config)
+    loop.set_path(path)
+    rows = []
+    end = path.duration + settle_extra
+    while True:
+        sample = loop.cycle()
+        rows.append(sample.row())
+        if sample.t >= end:
+            break
+    loop.stop()
+    samples = np.asarray(rows)
+    cols = loop.columns
+    return _summarise(path, model_name, trial, seed, cols, samples, loop.fault)
+
+
+def _summarise(
+    path: Path, model: str, trial: int, seed: int, cols: list[str], s: np.ndarray, fault: bool
+) -> TrialResult:
+    c = {name: k for k, name in enumerate(cols)}
+    moving = (s[:, c["t_s"]] >= path.hold) & (s[:, c["t_s"]] <= path.duration)
+    found = moving & (s[:, c["found"]] > 0)
+
+    def pos_rms(prefix: str, mask: np.ndarray) -> float:
+        dx = s[mask, c[f"{prefix}_x_m"]] - s[mask, c["target_x_m"]]
+        dy = s[mask, c[f"{prefix}_y_m"]] - s[mask, c["target_y_m"]]
+        return float(np.sqrt(np.mean(dx * dx + dy * dy))) if mask.any() else float("nan")
+
+    dth = wrap_angle(s[found, c["measured_heading_rad"]] - s[found, c["target_heading_rad"]])
+    timing = s[:, [c[f"t_{st}_s"] for st in STAGES]]
+    timed = s[:, c["found"]] > 0
+    tm = timing[timed].mean(axis=0) if timed.any() else np.full(4, np.nan)
+    ts = timing[timed].std(axis=0) if timed.any() else np.full(4, np.nan)
+    return TrialResult(
+        path=path.name,
+        model=model,
+        trial=trial,
+        seed=seed,
+        position_rms=pos_rms("measured", found),
+        true_position_rms=pos_rms("true", moving),
+        orientation_rms=float(np.sqrt(np.mean(dth**2))) if found.any() else float("nan"),
+        missed_frames=int(np.sum(moving & (s[:, c["found"]] == 0))),
+        fault=bool(fault),
+        timing_mean=dict(zip(STAGES, map(float, tm), strict=True)),
+        timing_std=dict(zip(STAGES, map(float, ts), strict=True)),
+        loop_rate=float(1.0 / tm.sum()) if np.isfinite(tm.sum()) and tm.sum() > 0 else 0.0,
+        columns=cols,
+        samples=s,
+        sim_time=float(s[-1, c["t_s"]]),
+    )
+
+
+# -- worker-process plumbing --------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(config: Mapping[str, Any], model_names: Sequence[str]) -> None:
+    _WORKER["config"] = config
+    _WORKER["models"] = {name: field_model(name, config) for name in model_names}
+
+
+def _worker_table(config: Mapping[str, Any], seed: int) -> int:
+    as_built_table(config, seed)  # builds (or loads) and caches the as-built table on disk
+    return seed
+
+
+def _worker_trial(task: tuple[str, str, int, int]) -> TrialResult:
+    path_name, model_name, trial, seed = task
+    config = _WORKER["config"]
+    path = standard_path(path_name, config["magnetic_control"]["paths"], path_limits(config))
+    return run_trial(config, _WORKER["models"][model_name], model_name, path, seed, trial=trial)
+
+
+def check_names(paths: Sequence[str], models: Sequence[str]) -> None:
+    """ValueError naming the first unknown path or model."""
+    for p in paths:
+        if p not in PATH_NAMES:
+            raise ValueError(f"unknown path {p!r}; expected some of {', '.join(PATH_NAMES)}")
+    for m in models:
+        if m.split(":")[0] not in ("dipole", "fea", "exact"):
+            raise ValueError(f"unknown model {m!r}; expected dipole, fea or exact")
+
+
+def run_experiment(
+    config: Mapping[str, Any],
+    *,
+    models: Sequence[str],
+    paths: Sequence[str],
+    trials: int,
+    base_seed: int = 0,
+    processes: int = 2,
+    progress: Callable[[TrialResult], None] | None = None,
+) -> list[TrialResult]:
+    """Every path × model × trial (see module docstring), at most ``processes`` workers (≤ 2)."""
+    check_names(paths, models)
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    processes = max(1, min(int(processes), 2, os.cpu_count() or 1))
+    seeds = [base_seed + k for k in range(trials)]
+    tasks = [(p, m, k, seeds[k]) for k in range(trials) for p in paths for m in models]
+    results: list[TrialResult] = []
+    if processes == 1:
+        _worker_init(config, models)
+        for seed in seeds:
+            _worker_table(config, seed)
+        for task in tasks:
+            r = _worker_trial(task)
+            results.append(r)
+            if progress:
+                progress(r)
+        return results
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    with ProcessPoolExecutor(processes, mp_context=ctx) as pool:
+        list(pool.map(_worker_table, [config] * len(seeds), seeds))
+    with ProcessPoolExecutor(
+        processes, mp_context=ctx, initializer=_worker_init, initargs=(config, list(models))
+    ) as pool:
+        for r in pool.map(_worker_trial, tasks):
+            results.append(r)
+            if progress:
+                progress(r)
+    return results
+
+
+def summarise(results: Sequence[TrialResult]) -> dict[str, Any]:
+    """Per path and model: RMS mean ± std over trials (mm, deg), reduction, paper, timing."""
+    out: dict[str, Any] = {"paths": {}, "timing_ms": {}}
+    paths = list(dict.fromkeys(r.path for r in results))
+    models = list(dict.fromkeys(r.model for r in results))
+    for p in paths:
+        entry: dict[str, Any] = {}
+        for m in models:
+            rs = [r for r in results if r.path == p and r.model == m]
+            pos = np.array([r.position_rms for r in rs]) * 1e3
+            tru = np.array([r.true_position_rms for r in rs]) * 1e3
+            ori = np.degrees([r.orientation_rms for r in rs])
+            entry[m] = {
+                "position_rms_mm": {"mean": float(np.mean(pos)), "std": float(np.std(pos))},
+                "true_position_rms_mm": {"mean": float(np.mean(tru)), "std": float(np.std(tru))},
+                "orientation_rms_deg": {"mean": float(np.mean(ori)), "std": float(np.std(ori))},
+                "trials": [float(v) for v in pos],
+                "faults": int(sum(r.fault for r in rs)),
+                "missed_frames": int(sum(r.missed_frames for r in rs)),
+            }
+        if "dipole" in entry and "fea" in entry:
+            d, f = (entry[k]["position_rms_mm"]["mean"] for k in ("dipole", "fea"))
+            entry["reduction_pct"] = float(100.0 * (d - f) / d) if d > 0 else float("nan")
+        if p in PAPER_POSITION_RMS_MM:
+            pd, pf = PAPER_POSITION_RMS_MM[p]
+            entry["paper_mm"] = {"dipole": pd, "fea": pf, "reduction_pct": 100 * (pd - pf) / pd}
+        out["paths"][p] = entry
+    for m in models:
+        rs = [r for r in results if r.model == m]
+        out["timing_ms"][m] = {
+            st: {
+                "mean": float(np.mean([r.timing_mean[st] for r in rs]) * 1e3),
+                "std": float(np.sqrt(np.mean([r.timing_std[st] ** 2 for r in rs])) * 1e3),
+            }
+            for st in STAGES
+        }
+        out["timing_ms"][m]["compute_rate_hz"] = float(np.mean([r.loop_rate for r in rs]))
+    out["paper_timing_ms"] = PAPER_TIMING_MS
+    return out
+
+
+def median_trial(results: Sequence[TrialResult], path: str, model: str) -> TrialResult:
+    """The trial with the median position RMS (the paper plots that one)."""
+    rs = sorted(
+        (r for r in results if r.path == path and r.model == model), key=lambda r: r.position_rms
+    )
+    return rs[(len(rs) - 1) // 2]
+
+
+def result_meta(r: TrialResult) -> dict[str, Any]:
+    """A trial's metrics without its samples (for JSON and the run store's summary)."""
+    d = dataclasses.asdict(r)
+    d.pop("samples")
+    d.pop("columns")
+    return d

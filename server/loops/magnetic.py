@@ -1,0 +1,373 @@
+"""The magnetic rig's closed loop: frame → localise → control → command, one cycle per frame.
+
+``MagneticLoop.cycle`` blocks on the camera (which paces it, ~20 Hz), localises the needle in the
+frame (OpenCV, never the true pose), runs the PID/allocation of :mod:`controllers.magnetic.control`
+with the chosen field model, turns currents into driver duties and commands them. It times each
+stage with ``time.perf_counter`` — localisation, controller (PID and current solve), model
+(the actuation matrix α from the field model) and other (duty conversion, I/O, bookkeeping) — as in
+the paper's Fig. 8, and returns a :class:`MagneticSample` with everything a run stores.
+
+Faults: a frame without a needle (``NotFound``) keeps the previous command; after
+``missed_frame_limit`` consecutive misses the coils go to zero and the loop latches a fault:
+it keeps cycling (and keeps the coils at zero) until :meth:`reset` or a new path. Any exception
+in a cycle is the thread's business (:mod:`server.loops.thread` calls ``stop``).
+
+The same code runs on the wall clock (server thread) and on a :class:`~server.clock.VirtualClock`
+(headless experiment): on the latter, the processing delay between a frame arriving and the duties
+reaching the coils is made explicit by sleeping ``virtual_latency`` (or the measured compute time)
+before commanding, so the plant sees a latency it would see in real time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.magnetic.actuation import CurrentLimits
+from controllers.magnetic.coils import coils_from_config
+from controllers.magnetic.control import (
+    ControllerParams,
+    DutyParams,
+    DutyRegulator,
+    PoseController,
+)
+from controllers.magnetic.localisation import Localiser, LocaliserParams
+from controllers.magnetic.paths import Path, PathLimits
+from controllers.pid import PIDGains
+from server.clock import VirtualClock
+from server.rigs.magnetic import MagneticDevices
+
+STAGES = ("localisation", "controller", "model", "other")
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to (−π, π]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+
+
+@dataclass(frozen=True)
+class MagneticSample:
+    """One loop cycle (SI; NaN where a value does not exist, e.g. no needle in the frame).
+
+    Attributes
+    ----------
+    t : float
+        Mid-exposure time of the frame, s since the run started.
+    frame : int
+        Camera frame index.
+    target, measured, true : ndarray, shape (3,)
+        x m, y m, heading rad: the path's target at ``t``, the localised pose, the twin's true pose
+        at ``t`` (NaN on hardware).
+    found : bool
+    force_des, field_des : ndarray, shape (2,)
+        N, T.
+    currents_cmd, currents_meas : ndarray, shape (c,)
+        A.
+    duties : ndarray, shape (c,)
+    saturated, fault : bool
+    timing : ndarray, shape (4,)
+        Seconds spent in localisation, controller, model, other.
+    """
+
+    t: float
+    frame: int
+    target: np.ndarray
+    measured: np.ndarray
+    true: np.ndarray
+    found: bool
+    force_des: np.ndarray
+    field_des: np.ndarray
+    currents_cmd: np.ndarray
+    currents_meas: np.ndarray
+    duties: np.ndarray
+    saturated: bool
+    fault: bool
+    timing: np.ndarray
+
+    def row(self) -> np.ndarray:
+        """The sample flattened in the order of :func:`sample_columns`."""
+        return np.concatenate(
+            [
+                [self.t, self.frame],
+                self.target,
+                self.measured,
+                self.true,
+                [float(self.found)],
+                self.force_des,
+                self.field_des,
+                self.currents_cmd,
+                self.currents_meas,
+                self.duties,
+                [float(self.saturated), float(self.fault)],
+                self.timing,
+            ]
+        ).astype(float)
+
+
+def sample_columns(n_coils: int) -> list[str]:
+    """Column names of :meth:`MagneticSample.row` (units in the names' suffixes)."""
+    cols = ["t_s", "frame"]
+    for what in ("target", "measured", "true"):
+        cols += [f"{what}_x_m", f"{what}_y_m", f"{what}_heading_rad"]
+    cols += ["found", "force_x_n", "force_y_n", "field_x_t", "field_y_t"]
+    cols += [f"i_cmd_{k}_a" for k in range(n_coils)]
+    cols += [f"i_meas_{k}_a" for k in range(n_coils)]
+    cols += [f"duty_{k}" for k in range(n_coils)]
+    cols += ["saturated", "fault"] + [f"t_{s}_s" for s in STAGES]
+    return cols
+
+
+def controller_from_config(config: Mapping[str, Any], model_name: str) -> PoseController:
+    """The pose controller with the gains and |B_des| configured for ``model_name``."""
+    ctl = config["magnetic_control"]
+    models = ctl["models"]
+    base = model_name.split(":")[0]
+    if base not in models:
+        raise ValueError(f"no gains configured for model {model_name!r}; have {sorted(models)}")
+    g = models[base]
+    mag = config["magnetic"]
+    return PoseController(
+        ControllerParams(
+            gains=PIDGains(
+                kp=float(g["kp"]),
+                ki=float(g["ki"]),
+                kd=float(g["kd"]),
+                output_limit=float(g["force_limit"]),
+                integral_limit=float(g["integral_limit"]),
+                derivative_tau=float(ctl["loop"]["derivative_tau"]),
+            ),
+            field_magnitude=float(g["field"]),
+            moment=float(mag["agent"]["moment"]),
+            length=float(mag["agent"]["length"]),
+            voxels=int(mag["agent"]["voxels"]),
+            limits=CurrentLimits.from_config(mag["limits"]),
+        )
+    )
+
+
+def path_limits(config: Mapping[str, Any]) -> PathLimits:
+    """What paths on this rig may ask (dish, needle and ``magnetic_control.paths``)."""
+    p, mag = config["magnetic_control"]["paths"], config["magnetic"]
+    return PathLimits(
+        dish_radius=float(mag["dish"]["radius"]),
+        needle_length=float(mag["agent"]["length"]),
+        margin=float(p["margin"]),
+        max_speed=float(p["max_speed"]),
+        max_angular_speed=float(np.deg2rad(p["max_angular_speed_deg"])),
+    )
+
+
+class MagneticLoop:
+    """Closed-loop pose control of the needle (module docstring).
+
+    Parameters
+    ----------
+    devices : MagneticDevices
+    controller : PoseController
+    model : FieldModel
+        The model the controller's actuation matrix comes from ("dipole", "fea", ...).
+    config : dict
+        The merged configuration (``magnetic`` and ``magnetic_control``).
+    """
+
+    def __init__(
+        self,
+        devices: MagneticDevices,
+        controller: PoseController,
+        model: Any,
+        config: Mapping[str, Any],
+    ) -> None:
+        self.devices = devices
+        self.controller = controller
+        self.model = model
+        ctl = config["magnetic_control"]
+        mag = config["magnetic"]
+        self.missed_limit = int(ctl["loop"]["missed_frame_limit"])
+        if self.missed_limit < 1:
+            raise ValueError(f"missed_frame_limit must be >= 1, got {self.missed_limit}")
+        latency = ctl["loop"]["virtual_latency"]
+        if latency != "measured" and not (isinstance(latency, int | float) and latency >= 0):
+            raise ValueError(f"virtual_latency must be 'measured' or >= 0 s, got {latency!r}")
+        self.virtual_latency = latency
+        loc = ctl["localisation"]
+        self.localiser = Localiser(
+            LocaliserParams(
+                dish_radius=float(mag["dish"]["radius"]),
+                needle_length=float(mag["agent"]["length"]),
+                needle_diameter=float(loc["needle_diameter"]),
+                needle_contrast=float(loc["needle_contrast"]),
+                marker_contrast=float(loc["marker_contrast"]),
+                area_tolerance=float(loc["area_tolerance"]),
+                min_elongation=float(loc["min_elongation"]),
+                window_margin=float(loc["window_margin"]),
+            )
+        )
+        coils = coils_from_config(mag["coils"])
+        drv = devices.drivers
+        if len(coils) != drv.n_channels:
+            raise ValueError(f"{len(coils)} coils configured but {drv.n_channels} driver channels")
+        self.regulator = DutyRegulator(
+            DutyParams(
+                bus_voltage=float(ctl["drivers"]["bus_voltage"]),
+                resistance=np.array([c.resistance for c in coils]),
+                duty_max=int(drv.duty_max),
+                trim_gain=float(ctl["drivers"]["trim_gain"]),
+                trim_limit=float(ctl["drivers"]["trim_limit"]),
+            )
+        )
+        self.columns = sample_columns(drv.n_channels)
+        self._virtual = isinstance(devices.clock, VirtualClock)
+        self._path: Path | None = None
+        self._target = np.array([0.0, 0.0, 0.0])
+        self._t_start: float | None = None
+        self._restart = True
+        self._last_t: float | None = None
+        self._duties = np.zeros(drv.n_channels, dtype=np.int64)
+        self._currents = np.zeros(drv.n_channels)
+        self.missed = 0
+        self.fault = False
+        self.fault_reason = ""
+
+    # -- set-points ---------------------------------------------------------------------------
+    def set_path(self, path: Path) -> None:
+        """Follow ``path`` from the next frame on (its time 0 is that frame's exposure)."""
+        self._path = path
+        self._restart = True
+
+    def set_target(self, target: np.ndarray) -> None:
+        """Hold a fixed pose (3,) x m, y m, heading rad (clears any path)."""
+        target = np.asarray(target, float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise ValueError(
+                f"target must be 3 finite numbers (x m, y m, heading rad), got {target}"
+            )
+        self._path = None
+        self._target = target.copy()
+        self._restart = True
+
+    @property
+    def path(self) -> Path | None:
+        return self._path
+
+    def elapsed(self) -> float:
+        """Seconds since the current path or target started (0 before the first frame)."""
+        if self._t_start is None or self._last_t is None:
+            return 0.0
+        return self._last_t - self._t_start
+
+    @property
+    def path_done(self) -> bool:
+        return self._path is not None and self.elapsed() >= self._path.duration
+
+    def reset(self) -> None:
+        """Clear a latched fault and the controller's history; coils stay at zero until a cycle."""
+        self.fault = False
+        self.fault_reason = ""
+        self.missed = 0
+        self.controller.reset()
+        self.regulator.reset()
+        self.localiser.reset()
+        self._restart = True
+
+    def stop(self) -> None:
+        """Coils to zero now (safe state)."""
+        self._duties[:] = 0
+        self.devices.drivers.stop()
+
+    # -- the cycle ----------------------------------------------------------------------------
+    def cycle(self) -> MagneticSample:
+        """One frame's worth of control (module docstring)."""
+        dev = self.devices
+        frame = dev.camera.grab()
+        t0 = time.perf_counter()
+        pose = self.localiser(frame.image)
+        t1 = time.perf_counter()
+        if self._restart or self._t_start is None:
+            self._t_start = frame.t_exposure
+            self._last_t = None
+            self.controller.reset()
+            self._restart = False
+        dt = frame.t_exposure - self._last_t if self._last_t is not None else 0.0
+        self._last_t = frame.t_exposure
+        t_run = frame.t_exposure - self._t_start
+        target = self._path.sample(t_run) if self._path is not None else self._target
+        nan2, nan3 = np.full(2, np.nan), np.full(3, np.nan)
+        force, field = nan2, nan2
+        saturated = False
+        t_ctrl = t_model = 0.0
+        t2 = t1
+        if pose.found:
+            self.missed = 0
+            measured = np.array([pose.position[0], pose.position[1], pose.heading])
+            if not self.fault:
+                ta = time.perf_counter()
+                force = self.controller.force(target[:2], measured[:2], dt if dt > 0 else 1e-3)
+                tb = time.perf_counter()
+                a = self.controller.actuation(self.model, measured[:2], measured[2])
+                tc = time.perf_counter()
+                field = self.controller.field(float(target[2]))
+                sol = self.controller.allocate(a, field, force)
+                td = time.perf_counter()
+                t_ctrl, t_model = (tb - ta) + (td - tc), tc - tb
+                self._currents = np.asarray(sol.currents, float)
+                saturated = bool(sol.saturated)
+                t2 = td
+        else:
+            measured = nan3
+            self.missed += 1
+            if self.missed >= self.missed_limit and not self.fault:
+                self.fault = True
+                self.fault_reason = (
+                    f"{self.missed} consecutive frames without the needle ({pose.reason})"
+                )
+        t_dev = time.perf_counter()
+        currents_meas = np.asarray(dev.drivers.read_currents(), float)
+        t_dev = time.perf_counter() - t_dev
+        if self.fault:
+            self._currents = np.zeros_like(self._currents)
+            self._duties = np.zeros_like(self._duties)
+        elif pose.found:
+            self._duties = self.regulator.duties(self._currents, currents_meas, max(dt, 1e-3))
+        t_sleep = time.perf_counter()
+        if self._virtual:
+            compute = t_sleep - t0
+            delay = compute if self.virtual_latency == "measured" else float(self.virtual_latency)
+            dev.clock.sleep_until(frame.t_ready + delay)
+        if self.fault:
+            dev.drivers.stop()
+        else:
+            dev.drivers.set_duties(self._duties)
+        true = nan3
+        truth = dev.truth
+        if truth is not None:
+            pose_at = getattr(truth, "pose_at", None)
+            p, h = pose_at(frame.t_exposure) if pose_at is not None else truth.true_pose()
+            true = np.array([p[0], p[1], h])
+        t_end = time.perf_counter()
+        # On the twin, device calls integrate the physics: that is simulation, not loop cost.
+        # On hardware they are the serial I/O, part of "other" as in the paper.
+        if dev.mode == "sim":
+            t_other = (t_sleep - t2) - t_dev
+        else:
+            t_other = t_end - t2
+        timing = np.array([t1 - t0, t_ctrl, t_model, t_other])
+        return MagneticSample(
+            t=t_run,
+            frame=frame.index,
+            target=np.asarray(target, float).copy(),
+            measured=measured,
+            true=true,
+            found=bool(pose.found),
+            force_des=np.asarray(force, float),
+            field_des=np.asarray(field, float),
+            currents_cmd=self._currents.copy(),
+            currents_meas=currents_meas,
+            duties=self._duties.astype(float),
+            saturated=saturated,
+            fault=self.fault,
+            timing=timing,
+        )

@@ -1,0 +1,162 @@
+"""Coil drivers and the shared supply: duty → voltage → current with L/R lag and coil heating.
+
+Per channel (RoboClaw 2x60AHV on the real rig) the host commands a signed duty ``d`` in
+[−duty_max, duty_max]; the H-bridge applies ``v = d/duty_max · V_bus`` to the coil, and
+
+    L di/dt = v − R(T) i,                 R(T) = R_ref (1 + α (T − T_ref)),
+    C dT/dt = i² R(T) − G (T − T_water)   (lumped winding, water-cooled jacket).
+
+The current is advanced with the exact exponential solution over each sub-step (v, R constant
+over the step), so the step may exceed L/R without instability.
+
+Inductance from the coil geometry (Wheeler's multilayer formula, ~1 % for such proportions;
+his 0.8 a²N²/(6a + 9b + 10c) µH in inches), in SI ``L = 31.6e-6 · N² r² / (6 r + 9 ℓ + 10 c)`` H
+with r the mean winding radius, ℓ the length and c = r_outer − r_inner the winding depth, in m.
+For the paper's coil (N = 648,
+r = 31.5 mm, ℓ = 60 mm, c = 35 mm) L ≈ 12 mH, L/R ≈ 4.5 ms.
+
+Supply (Mean Well RSP-1600-27, shared): the bus draws ``I_s = Σ max(d_k i_k / duty_max, 0)``
+(power balance of the bridges; regeneration is absorbed by the bus capacitors, not the supply);
+the voltage sags as ``V0 − R_out·I_s`` and above ``current_limit`` the supply folds back to
+constant current (V_bus scaled by I_limit / I_s), so every coil loses current together.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+def wheeler_inductance(turns: float, r_inner: float, r_outer: float, length: float) -> float:
+    """Inductance of a multilayer air-core coil, H (Wheeler 1928), dimensions in m."""
+    r = 0.5 * (r_inner + r_outer)
+    depth = r_outer - r_inner
+    return 31.6e-6 * turns**2 * r**2 / (6.0 * r + 9.0 * length + 10.0 * depth)
+
+
+@dataclass(frozen=True)
+class SupplyParams:
+    voltage: float  # V
+    current_limit: float  # A
+    output_resistance: float  # Ω
+
+    @classmethod
+    def from_config(cls, s: Mapping[str, Any]) -> SupplyParams:
+        return cls(float(s["voltage"]), float(s["current_limit"]), float(s["output_resistance"]))
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    capacity: float  # J/K per coil
+    conductance: float  # W/K to the water
+    water_temperature: float  # °C
+    initial_temperature: float  # °C
+    alpha: float  # 1/K
+    reference_temperature: float  # °C
+
+    @classmethod
+    def from_config(cls, s: Mapping[str, Any]) -> ThermalParams:
+        return cls(**{k: float(s[k]) for k in cls.__dataclass_fields__})
+
+
+class CoilElectrics:
+    """Currents and winding temperatures of the coils, advanced in fixed sub-steps.
+
+    Parameters
+    ----------
+    resistance : ndarray, shape (c,)
+        Winding resistance at the reference temperature, Ω (the as-built coils').
+    inductance : ndarray, shape (c,)
+        H.
+    supply, thermal : SupplyParams, ThermalParams
+    duty_max : int
+    """
+
+    def __init__(
+        self,
+        resistance: np.ndarray,
+        inductance: np.ndarray,
+        supply: SupplyParams,
+        thermal: ThermalParams,
+        duty_max: int,
+    ) -> None:
+        self.r_ref = np.asarray(resistance, float)
+        self.inductance = np.asarray(inductance, float)
+        if self.r_ref.shape != self.inductance.shape or np.any(self.r_ref <= 0):
+            raise ValueError("resistance and inductance must be positive arrays of one shape")
+        self.supply = supply
+        self.thermal = thermal
+        self.duty_max = int(duty_max)
+        n = self.r_ref.size
+        self.currents = np.zeros(n)
+        self.temperatures = np.full(n, thermal.initial_temperature)
+        self.duties = np.zeros(n)
+        self.bus_voltage = supply.voltage
+        self.supply_current = 0.0
+
+    def resistance(self) -> np.ndarray:
+        """Present winding resistance, Ω, shape (c,)."""
+        th = self.thermal
+        return self.r_ref * (1.0 + th.alpha * (self.temperatures - th.reference_temperature))
+
+    def step(self, dt: float) -> None:
+        """Advance currents and temperatures by ``dt`` s at the present duties."""
+        d = self.duties / self.duty_max
+        i_s = float(np.sum(np.maximum(d * self.currents, 0.0)))
+        sp = self.supply
+        if i_s <= sp.current_limit:
+            v_bus = sp.voltage - sp.output_resistance * i_s
+        else:
+            v_bus = (sp.voltage - sp.output_resistance * sp.current_limit) * sp.current_limit / i_s
+        self.bus_voltage, self.supply_current = v_bus, i_s
+        r = self.resistance()
+        i_inf = d * v_bus / r
+        self.currents = i_inf + (self.currents - i_inf) * np.exp(-r * dt / self.inductance)
+        th = self.thermal
+        heat = self.currents**2 * r - th.conductance * (self.temperatures - th.water_temperature)
+        self.temperatures = self.temperatures + dt * heat / th.capacity
+
+
+def check_duties(duties: Any, n_channels: int, duty_max: int) -> np.ndarray:
+    """Validate a duty command: shape (n_channels,), integral, within ±duty_max."""
+    d = np.asarray(duties)
+    if d.shape != (n_channels,):
+        raise ValueError(f"duties must have shape ({n_channels},), got {d.shape}")
+    if not np.all(np.isfinite(d)) or not np.all(np.equal(np.mod(d, 1), 0)):
+        raise ValueError(f"duties must be whole numbers, got {d.tolist()}")
+    if np.any(np.abs(d) > duty_max):
+        raise ValueError(f"duties must lie in [-{duty_max}, {duty_max}], got {d.tolist()}")
+    return d.astype(float)
+
+
+class SimCoilDrivers:
+    """:class:`server.rigs.magnetic.CoilDrivers` of the simulated rig.
+
+    Every call first brings the plant up to ``clock.now()``, so a duty takes effect at the time it
+    is commanded and a reading reflects the present current.
+    """
+
+    def __init__(self, plant: Any, duty_max: int, resolution: float, noise: float, rng: Any):
+        self._plant = plant
+        self.n_channels = plant.electrics.currents.size
+        self.duty_max = int(duty_max)
+        self._resolution = float(resolution)
+        self._noise = float(noise)
+        self._rng = rng
+
+    def set_duties(self, duties: Sequence[int] | np.ndarray) -> None:
+        d = check_duties(duties, self.n_channels, self.duty_max)
+        self._plant.set_duties(d)
+
+    def read_currents(self) -> np.ndarray:
+        i = self._plant.read_currents()
+        i = i + self._rng.normal(0.0, self._noise, i.shape) if self._noise > 0 else i
+        if self._resolution > 0:
+            i = np.round(i / self._resolution) * self._resolution
+        return i
+
+    def stop(self) -> None:
+        self._plant.set_duties(np.zeros(self.n_channels))

@@ -1,0 +1,235 @@
+"""The magnetic rig's twin: one object that integrates coils, supply and needle lazily to the clock.
+
+Nothing runs in the background. Whenever a device touches the plant (a duty command, a current
+reading, a camera exposure, a ground-truth query) it first integrates from its last state up to
+``clock.now()`` in fixed sub-steps of ``dt`` (default 1 ms), independent of how often the loop
+runs. With a :class:`~server.clock.WallClock` the twin therefore keeps real time; with a
+:class:`~server.clock.VirtualClock` it runs as fast as it computes. A lock makes it safe to touch
+from the loop thread and from request handlers at once.
+
+The true field is the exact coil model of the *as-built* coils (``as_built.py``), tabulated once per
+seed as a bicubic Hermite table (``field_table.py``) because the exact model is ~10⁴× too slow for
+1000 evaluations per simulated second; the table reproduces it to ~1e-6 relative.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from controllers.magnetic.coils import coils_from_config
+from controllers.magnetic.exact import ExactCoilModel
+from server.rigs.magnetic import MagneticDevices
+from server.sim.magnetic.agent import Needle, NeedleParams, magnetic_wrench
+from server.sim.magnetic.as_built import AsBuiltErrors, as_built_coils
+from server.sim.magnetic.camera import CameraParams, SimCamera
+from server.sim.magnetic.drivers import (
+    CoilElectrics,
+    SimCoilDrivers,
+    SupplyParams,
+    ThermalParams,
+    wheeler_inductance,
+)
+from server.sim.magnetic.field_table import HermiteFieldTable, cached_table, table_key
+
+_TABLES: dict[str, HermiteFieldTable] = {}  # process-wide memo of immutable as-built tables
+_TABLES_MAX = 8
+
+
+class MagneticPlant:
+    """Coils, supply and needle on one clock. Implements :class:`AgentTruth`.
+
+    Parameters
+    ----------
+    clock : Clock
+    table : HermiteFieldTable or any object with ``evaluate_total(points (k,2), currents)``
+        The true unit-current field on the needle plane.
+    electrics : CoilElectrics
+    needle : Needle
+    dt : float
+        Integration step, s.
+    history : float
+        Seconds of pose history kept for exposure-time look-ups.
+    """
+
+    def __init__(
+        self,
+        clock: Any,
+        table: Any,
+        electrics: CoilElectrics,
+        needle: Needle,
+        dt: float,
+        history: float,
+    ) -> None:
+        if not dt > 0:
+            raise ValueError(f"plant dt must be > 0, got {dt}")
+        self.clock = clock
+        self.table = table
+        self.electrics = electrics
+        self.needle = needle
+        self.dt = float(dt)
+        self.t = clock.now()
+        self._lock = threading.RLock()
+        n = max(int(np.ceil(history / dt)) + 2, 4)
+        self._hist = np.zeros((n, 4))  # t, x, y, unwrapped heading
+        self._n_hist = 0
+        self._head = 0
+        self.last_wrench = None
+        self._record()
+
+    # -- integration -------------------------------------------------------------------------
+    def _record(self) -> None:
+        self._hist[self._head] = (self.t, *self.needle.position, self.needle.heading)
+        self._head = (self._head + 1) % len(self._hist)
+        self._n_hist = min(self._n_hist + 1, len(self._hist))
+
+    def advance_to(self, t: float) -> None:
+        """Integrate in whole sub-steps up to ``t`` (the remainder waits for the next call)."""
+        with self._lock:
+            n = int(np.floor((t - self.t) / self.dt + 1e-9))
+            params = self.needle.params
+            for _ in range(max(n, 0)):
+                wrench = magnetic_wrench(
+                    self.table,
+                    params,
+                    self.needle.position,
+                    self.needle.heading,
+                    self.electrics.currents,
+                )
+                self.needle.step(wrench, self.dt)
+                self.electrics.step(self.dt)
+                self.t += self.dt
+                self.last_wrench = wrench
+                self._record()
+
+    def _sync(self) -> None:
+        self.advance_to(self.clock.now())
+
+    # -- what devices call -------------------------------------------------------------------
+    def set_duties(self, duties: np.ndarray) -> None:
+        """Apply duties (validated by the driver) from now on."""
+        with self._lock:
+            self._sync()
+            self.electrics.duties = np.asarray(duties, float).copy()
+
+    def read_currents(self) -> np.ndarray:
+        """True coil currents now, A, shape (c,)."""
+        with self._lock:
+            self._sync()
+            return self.electrics.currents.copy()
+
+    def pose_at(self, t: float) -> tuple[np.ndarray, float]:
+        """Needle pose at time ``t`` (within the kept history), linearly interpolated."""
+        with self._lock:
+            if t > self.t:
+                self.advance_to(max(t, self.clock.now()))
+            idx = (self._head - self._n_hist + np.arange(self._n_hist)) % len(self._hist)
+            h = self._hist[idx]
+            if t <= h[0, 0]:
+                row = h[0]
+            else:
+                row = np.array([np.interp(t, h[:, 0], h[:, k]) for k in range(4)])
+            return row[1:3].copy(), float(np.mod(row[3], 2 * np.pi))
+
+    def true_pose(self) -> tuple[np.ndarray, float]:
+        """Needle centre (2,) m and heading rad in [0, 2π), now."""
+        with self._lock:
+            self._sync()
+            return self.needle.position.copy(), float(np.mod(self.needle.heading, 2 * np.pi))
+
+    def place(self, position: np.ndarray, heading: float) -> None:
+        """Put the needle at a pose (by hand, as the operator does before a run)."""
+        with self._lock:
+            self._sync()
+            self.needle.position = np.asarray(position, float).copy()
+            self.needle.heading = float(heading)
+            self.needle.stuck = self.needle.stuck_rot = True
+            self.needle._clamp_to_dish()
+            self._n_hist = 0
+            self._record()
+
+    def state(self) -> dict[str, Any]:
+        """Internal state for logs and views (SI, °C for temperatures)."""
+        with self._lock:
+            self._sync()
+            e = self.electrics
+            return {
+                "t": self.t,
+                "currents": e.currents.copy(),
+                "temperatures": e.temperatures.copy(),
+                "bus_voltage": e.bus_voltage,
+                "supply_current": e.supply_current,
+                "normal_force": self.needle.normal_force,
+                "sliding": not self.needle.stuck,
+            }
+
+
+def nominal_coils(config: Mapping[str, Any]) -> tuple[Any, ...]:
+    """The drawing's coils (what the controller's models assume) from ``magnetic.coils``."""
+    return coils_from_config(config["magnetic"]["coils"])
+
+
+def as_built_table(config: Mapping[str, Any], seed: int) -> tuple[list[Any], HermiteFieldTable]:
+    """The as-built coils of ``seed`` and their true-field table (memoised, disk-cached)."""
+    sim = config["magnetic_sim"]
+    built = as_built_coils(nominal_coils(config), AsBuiltErrors.from_config(sim["as_built"]), seed)
+    pitch, half = float(sim["plant"]["table_pitch"]), float(sim["plant"]["table_half_width"])
+    key = table_key(built, half, pitch)
+    table = _TABLES.get(key)
+    if table is None:
+        table = cached_table(built, ExactCoilModel, half, pitch, sim["plant"]["cache_dir"])
+        if len(_TABLES) >= _TABLES_MAX:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = table
+    return built, table
+
+
+def sim_magnetic_devices(
+    config: Mapping[str, Any],
+    seed: int,
+    clock: Any,
+    initial_pose: tuple[np.ndarray, float] | None = None,
+) -> MagneticDevices:
+    """The simulated magnetic rig: drivers, camera and ground truth on ``clock``.
+
+    Parameters
+    ----------
+    config : dict
+        The merged configuration (``magnetic`` for the nominal coils, ``magnetic_sim``).
+    seed : int
+        Selects the as-built coils and every noise stream (same seed, same rig and noise).
+    clock : Clock
+    initial_pose : (ndarray (2,), float), optional
+        Needle centre m and heading rad; default the dish centre, heading 0.
+    """
+    sim = config["magnetic_sim"]
+    built, table = as_built_table(config, seed)
+    streams = np.random.SeedSequence([int(seed), 0x5117]).spawn(3)
+    rng_cam, rng_drv, _ = (np.random.default_rng(s) for s in streams)
+    drv = sim["drivers"]
+    electrics = CoilElectrics(
+        resistance=np.array([c.resistance for c in built]),
+        inductance=np.array(
+            [wheeler_inductance(c.turns, c.r_inner, c.r_outer, c.length) for c in built]
+        ),
+        supply=SupplyParams.from_config(sim["supply"]),
+        thermal=ThermalParams.from_config(sim["thermal"]),
+        duty_max=int(drv["duty_max"]),
+    )
+    position, heading = initial_pose if initial_pose is not None else (np.zeros(2), 0.0)
+    needle = Needle(NeedleParams.from_config(config), position, heading)
+    plant = MagneticPlant(
+        clock, table, electrics, needle, float(sim["plant"]["dt"]), float(sim["plant"]["history"])
+    )
+    drivers = SimCoilDrivers(
+        plant,
+        int(drv["duty_max"]),
+        float(drv["current_resolution"]),
+        float(drv["current_noise"]),
+        rng_drv,
+    )
+    camera = SimCamera(plant, clock, CameraParams.from_config(config), rng_cam)
+    return MagneticDevices(drivers=drivers, camera=camera, clock=clock, mode="sim", truth=plant)
