@@ -25,6 +25,20 @@ These are entire functions, evaluated without division by zero (series below |θ
 derivatives), so T and its derivatives are continuous through the straight configuration and α
 has no effect there. A negative θ is a valid input: (α, −θ) is the same arc as (α + π, θ).
 
+Paper's Table 1. Case 1 ((0, 0, 300), (0, 0, 250) mm) gives the identity rotation at z = 550 mm
+exactly. For cases 2 and 3 this transform reproduces the printed z (435.5178, 461.2715 mm) and
+R33 (0.7872, 0.9311) to every printed digit, which pins the model down. Their other printed entries
+cannot be met by this or any other rigid transform: signs were lost in extraction, and even
+ignoring signs the printed 3 × 3 blocks are not rotations — their column norms are
+(1.093, 0.889, 1.009) for case 2 and (1.299, 0.894, 1.054) for case 3 (case 3 prints an entry of
+1.1403) — and the sign-free horizontal distance √(x² + y²) printed (179.40 and 127.41 mm) differs
+from ours (177.65 and 146.67 mm). Our full matrices, mm:
+
+    case 2: [[ 0.7892, 0.0073, 0.6141, 173.0619], [-0.0528, 0.9970, 0.0560,  40.0925],
+             [-0.6119, -0.0766, 0.7872, 435.5178]]
+    case 3: [[ 0.9264, -0.0954, 0.3643, -83.2137], [ 0.0953, 0.9953, 0.0181, -120.7780],
+             [-0.3643, 0.0179, 0.9311, 461.2715]]
+
 Arrays: a joint vector for n segments is (..., 3n) = (α1, θ1, L1, α2, θ2, L2, ...); transforms are
 (..., 4, 4) homogeneous matrices T_base_x (points in frame x → base frame), metres.
 """

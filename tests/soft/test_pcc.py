@@ -37,6 +37,18 @@ def test_table1_z_and_r33_to_printed_digits(seg1, seg2, z_mm, r33):
     assert round(T[2, 2], 4) == r33
 
 
+def test_table1_printed_rotation_blocks_are_not_rotations_for_any_signs():
+    # Why the other printed entries are not tested: column norms do not depend on the lost
+    # signs, and a rotation has unit columns.
+    printed = {
+        2: [[0.9023, 0.0623, 0.6272], [0.0022, 0.8840, 0.0765], [0.6162, 0.0681, 0.7872]],
+        3: [[1.1403, 0.4270, 0.4540], [0.6177, 0.7814, 0.1945], [0.0740, 0.0768, 0.9311]],
+    }
+    for block in printed.values():
+        norms = np.linalg.norm(np.array(block), axis=0)
+        assert np.max(np.abs(norms - 1.0)) > 0.1
+
+
 def _twist_exponential(alpha, theta, L):
     """exp of the segment twist: rotation θ about ω = (−sin α, cos α, 0) through c."""
     w = np.array([-np.sin(alpha), np.cos(alpha), 0.0])

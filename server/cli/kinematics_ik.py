@@ -1,0 +1,108 @@
+"""``softmag kinematics ik``: inverse kinematics of the soft arm for a tip pose.
+
+``--pose "x,y,z"`` (mm) solves for position only; ``--pose "x,y,z,yaw,pitch,roll"`` (mm, deg) for
+the full pose. Methods: ``dls`` — the iterative damped least-squares solve with joint limits
+(default); ``linearised`` — the paper's one step from the fixed reference in config. A PCC arm
+reaches only a 5-dimensional set of full poses (the tip roll follows from the rest), so an
+arbitrary 6-value pose usually ends with ``converged: false`` and the least-squares compromise.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from controllers.soft import ik, pcc
+from controllers.soft.pose import pose_from_transform
+from server.cli import CommandError, emit
+from server.cli.kinematics_fk import (
+    MM,
+    format_pose,
+    joints_doc,
+    load_arm,
+    parse_joints,
+    parse_numbers,
+    pose_doc,
+)
+
+COMMAND = ("kinematics", "ik")
+HELP = "inverse kinematics: pose 'x,y,z[,yaw,pitch,roll]' (mm, deg) → joints, with convergence"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--pose", required=True, metavar="'x,y,z[,yaw,pitch,roll]'", help="mm (and deg)"
+    )
+    parser.add_argument(
+        "--method",
+        choices=("dls", "linearised"),
+        default="dls",
+        help="dls: damped least squares with limits; linearised: the paper's step",
+    )
+    parser.add_argument(
+        "--start", metavar="'α1,θ1,L1;α2,θ2,L2'", help="first start for dls (default: heuristic)"
+    )
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+def run(args: argparse.Namespace) -> int:
+    arm = load_arm(args.config)
+    values = parse_numbers(args.pose, "--pose", (3, 6))
+    position_only = values.size == 3
+    y = np.zeros(6)
+    y[:3] = values[:3] * MM
+    if not position_only:
+        y[3:] = np.radians(values[3:])
+    s = arm.ik
+    result: dict = {"method": args.method, "position_only": position_only}
+    if args.method == "linearised":
+        if position_only:
+            raise CommandError("--method linearised needs the full pose 'x,y,z,yaw,pitch,roll'")
+        q_ref = np.array(s.linearised_reference)
+        q = ik.linearised_ik(y, q_ref, damping=s.linearised_damping)
+        result["reference"] = joints_doc(q_ref)
+    else:
+        q0 = None if args.start is None else parse_joints(args.start, arm.n_segments)
+        weights = (*s.weights[:3], 0.0, 0.0, 0.0) if position_only else s.weights
+        res = ik.solve_ik(
+            y,
+            q0,
+            arm.limits,
+            weights=weights,
+            tol=s.tol_position,
+            max_iter=s.max_iter,
+            tol_orientation=s.tol_orientation,
+            damping=s.damping,
+            orientation_scale=s.orientation_scale,
+            restarts=s.restarts,
+            seed=s.restart_seed,
+        )
+        q = res.q
+        result.update(
+            converged=bool(res.converged),
+            residual=float(res.residual),
+            iterations=int(res.iterations),
+            starts=int(res.starts),
+        )
+    T = pcc.forward(q)
+    reached = pose_from_transform(T)
+    result["joints"] = joints_doc(q)
+    result["reached"] = pose_doc(T)
+    result["position_error_mm"] = float(np.linalg.norm(reached[:3] - y[:3]) / MM)
+    lines = [f"method {args.method}" + (" (position only)" if position_only else "")]
+    for i, seg in enumerate(result["joints"]):
+        lines.append(
+            f"  segment {i + 1}: α {seg['alpha_rad']:.6f} rad, θ {seg['theta_rad']:.6f} rad, "
+            f"L {seg['length_mm']:.4f} mm"
+        )
+    lines += ["reached:", format_pose(result["reached"])]
+    lines.append(f"position error {result['position_error_mm']:.3e} mm")
+    if args.method == "dls":
+        lines.append(
+            f"converged {result['converged']}, residual {result['residual']:.3e}, "
+            f"{result['iterations']} iterations, {result['starts']} start(s)"
+        )
+    emit(result, as_json=args.json, text="\n".join(lines))
+    return 0
