@@ -148,3 +148,31 @@ def test_linearised_step_batches_over_targets(arm):
     out = ik.linearised_ik(y, q_ref, damping=1e-4)
     assert out.shape == (7, 6)
     np.testing.assert_allclose(out[3], ik.linearised_ik(y[3], q_ref, damping=1e-4))
+
+
+def test_derivatives_are_continuous_through_theta_zero():
+    # ∂T/∂(u, v, L) approaching the straight segment from any direction tends to its value there.
+    from controllers.soft.jacobian import transform_derivatives_uvl
+
+    x0 = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25])
+    _, d0 = transform_derivatives_uvl(x0)
+    for eps in (1e-4, 1e-7):
+        for angle in (0.0, 1.0, 2.5, -2.0):
+            x = x0 + eps * np.array([np.cos(angle), np.sin(angle), 0, -np.sin(angle), 0, 0])
+            _, d = transform_derivatives_uvl(x)
+            assert np.max(np.abs(d - d0)) < 10 * eps
+
+
+def test_ik_solves_targets_on_the_joint_limits(arm):
+    q = np.array(
+        [
+            [0.3, np.pi / 2, 0.355, -1.0, np.pi / 2, 0.389],  # both bent fully, both longest
+            [0.3, np.pi / 2, 0.255, 2.0, 0.3, 0.138],  # shortest lengths
+            [0.0, 0.0, 0.255, 0.0, 0.0, 0.138],  # straight and shortest
+            [1.0, 1e-9, 0.3, -2.0, 1e-9, 0.2],  # as good as straight
+        ]
+    )
+    T = pcc.forward(q)
+    res = ik.solve_ik(T, np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25]), arm.limits)
+    assert res.converged.all()
+    assert np.max(np.linalg.norm(pcc.forward(res.q)[:, :3, 3] - T[:, :3, 3], axis=1)) < 1e-6
