@@ -311,3 +311,175 @@ def result_meta(r: TrialResult) -> dict[str, Any]:
     d.pop("samples")
     d.pop("columns")
     return d
+
+
+def save_figures(results: Sequence[TrialResult], out_dir: str) -> list[str]:
+    """Fig. 6-like box plots, Fig. 5-like median trials per path, Fig. 8-like timing; PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    written = []
+    paths = list(dict.fromkeys(r.path for r in results))
+    models = list(dict.fromkeys(r.model for r in results))
+    colours = {"dipole": "tab:red", "fea": "tab:blue", "exact": "tab:green"}
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, attr, scale, label in (
+        (axes[0], "position_rms", 1e3, "position RMS (mm)"),
+        (axes[1], "orientation_rms", 180 / np.pi, "orientation RMS (deg)"),
+    ):
+        width = 0.8 / len(models)
+        for j, m in enumerate(models):
+            data = [
+                [getattr(r, attr) * scale for r in results if r.path == p and r.model == m]
+                for p in paths
+            ]
+            pos = np.arange(len(paths)) + (j - (len(models) - 1) / 2) * width
+            bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True)
+            for box in bp["boxes"]:
+                box.set_facecolor(colours.get(m, "grey"))
+                box.set_alpha(0.6)
+            ax.plot([], [], color=colours.get(m, "grey"), lw=6, alpha=0.6, label=m)
+        if attr == "position_rms":
+            for k, p in enumerate(paths):
+                if p in PAPER_POSITION_RMS_MM:
+                    for j, m in enumerate(models):
+                        if m in ("dipole", "fea"):
+                            v = PAPER_POSITION_RMS_MM[p][0 if m == "dipole" else 1]
+                            x = k + (j - (len(models) - 1) / 2) * width
+                            ax.plot(x, v, marker="x", color="k", ls="none")
+            ax.plot([], [], marker="x", color="k", ls="none", label="paper (mean)")
+        ax.set_xticks(range(len(paths)), paths)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle("Tracking error per path and model (cf. paper Fig. 6)")
+    fig.tight_layout()
+    name = os.path.join(out_dir, "fig6_rms_boxplots.png")
+    fig.savefig(name, dpi=110)
+    plt.close(fig)
+    written.append(name)
+
+    for p in paths:
+        fig, axes = plt.subplots(len(models), 4, figsize=(16, 3.6 * len(models)), squeeze=False)
+        for j, m in enumerate(models):
+            r = median_trial(results, p, m)
+            c = {n: k for k, n in enumerate(r.columns)}
+            s = r.samples
+            t = s[:, c["t_s"]]
+            ax = axes[j, 0]
+            ax.plot(
+                s[:, c["target_x_m"]] * 1e3,
+                s[:, c["target_y_m"]] * 1e3,
+                "k--",
+                lw=1,
+                label="target",
+            )
+            ax.plot(
+                s[:, c["measured_x_m"]] * 1e3,
+                s[:, c["measured_y_m"]] * 1e3,
+                color=colours.get(m, "grey"),
+                lw=1,
+                label="measured",
+            )
+            ax.add_patch(plt.Circle((0, 0), 42.5, fill=False, color="grey"))
+            ax.set_aspect("equal")
+            ax.set_xlim(-45, 45)
+            ax.set_ylim(-45, 45)
+            ax.set_title(f"{p} {m} (seed {r.seed}, RMS {r.position_rms * 1e3:.2f} mm)")
+            ax.set_xlabel("x (mm)")
+            ax.set_ylabel("y (mm)")
+            ax.legend(fontsize=7)
+            err = (
+                np.hypot(
+                    s[:, c["measured_x_m"]] - s[:, c["target_x_m"]],
+                    s[:, c["measured_y_m"]] - s[:, c["target_y_m"]],
+                )
+                * 1e3
+            )
+            axes[j, 1].plot(t, err, color=colours.get(m, "grey"), lw=1)
+            axes[j, 1].set_xlabel("t (s)")
+            axes[j, 1].set_ylabel("position error (mm)")
+            axes[j, 2].plot(
+                t,
+                np.degrees(np.mod(s[:, c["target_heading_rad"]], 2 * np.pi)),
+                "k.",
+                ms=1,
+                label="target",
+            )
+            axes[j, 2].plot(
+                t,
+                np.degrees(np.mod(s[:, c["measured_heading_rad"]], 2 * np.pi)),
+                ".",
+                color=colours.get(m, "grey"),
+                ms=1,
+                label="measured",
+            )
+            axes[j, 2].set_ylim(0, 360)
+            axes[j, 2].set_xlabel("t (s)")
+            axes[j, 2].set_ylabel("orientation (deg)")
+            axes[j, 2].legend(fontsize=7)
+            for k in range(sum(1 for n in r.columns if n.startswith("i_meas_"))):
+                axes[j, 3].plot(t, s[:, c[f"i_meas_{k}_a"]], lw=1, label=f"coil {k + 1}")
+            axes[j, 3].set_xlabel("t (s)")
+            axes[j, 3].set_ylabel("current (A)")
+            axes[j, 3].legend(fontsize=7)
+            for ax in axes[j, 1:]:
+                ax.grid(alpha=0.3)
+        fig.suptitle(f"{p}: median-RMS trial per model (cf. paper Fig. 5)")
+        fig.tight_layout()
+        name = os.path.join(out_dir, f"fig5_{p}.png")
+        fig.savefig(name, dpi=100)
+        plt.close(fig)
+        written.append(name)
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    bottom = np.zeros(len(models))
+    for st in STAGES:
+        vals = np.array(
+            [np.mean([r.timing_mean[st] for r in results if r.model == m]) * 1e3 for m in models]
+        )
+        ax.barh(models, vals, left=bottom, label=st)
+        bottom += vals
+    ax.set_xlabel("compute per cycle (ms)")
+    ax.set_title("Loop time per stage (cf. paper Fig. 8: 48 + 0.15 + 1.44|0.37 + 1.8 ms)")
+    ax.legend()
+    fig.tight_layout()
+    name = os.path.join(out_dir, "fig8_timing.png")
+    fig.savefig(name, dpi=110)
+    plt.close(fig)
+    written.append(name)
+    return written
+
+
+def store_results(
+    store_path: str, results: Sequence[TrialResult], config: Mapping[str, Any]
+) -> list[int]:
+    """Write every trial as a run (samples at full rate) to the run store; the run ids."""
+    from server.config import config_hash
+    from server.store import RunStore
+
+    store = RunStore(store_path)
+    ids = []
+    try:
+        h = config_hash(config)
+        for r in results:
+            run = store.start_run(
+                rig="magnetic",
+                kind="experiment",
+                model=r.model,
+                path=r.path,
+                params={"trial": r.trial, "experiment": "dipole_vs_fea"},
+                config_hash=h,
+                seed=r.seed,
+                columns=list(r.columns),
+            )
+            store.append(run, np.ascontiguousarray(r.samples, dtype=np.float64))
+            store.finish_run(run, "fault" if r.fault else "completed", result_meta(r))
+            ids.append(run)
+    finally:
+        store.close()
+    return ids

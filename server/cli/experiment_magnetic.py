@@ -1,0 +1,167 @@
+"""``softmag experiment magnetic``: the paper's dipole-vs-FEA path tracking, on the twin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from server.cli import CommandError, emit
+from server.config import ConfigError, load_config
+
+COMMAND = ("experiment", "magnetic")
+HELP = "run paths P1-P5 with the dipole and FEA models on the simulated rig and compare RMS errors"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--models", default="dipole,fea", help="comma list (dipole, fea, exact)")
+    parser.add_argument("--paths", default="P1,P2,P3,P4,P5", help="comma list of P1..P5")
+    parser.add_argument("--trials", type=int, default=5, help="trials per path and model")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first trial's twin")
+    parser.add_argument("--processes", type=int, default=2, help="worker processes (1 or 2)")
+    parser.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        metavar="FILE",
+        help="print the results as JSON (or write them to FILE)",
+    )
+    parser.add_argument(
+        "--out",
+        metavar="DIR",
+        default="var/experiments/magnetic",
+        help="folder for the figures (PNG)",
+    )
+    parser.add_argument(
+        "--store",
+        metavar="PATH",
+        default="var/runs.sqlite",
+        help="run store file; '' to not store the runs",
+    )
+
+
+def _table(summary: dict, runtime: float, command: str) -> str:
+    lines = [
+        f"$ {command}",
+        f"runtime {runtime:.0f} s",
+        "",
+        "position RMS, mm (mean ± std over trials); paper in brackets",
+        f"{'path':5s} {'dipole':>16s} {'fea':>16s} {'reduction':>10s}   {'paper d → f':>14s}",
+    ]
+    for p, e in summary["paths"].items():
+
+        def cell(m: str, e: dict = e) -> str:
+            if m not in e:
+                return "-"
+            v = e[m]["position_rms_mm"]
+            return f"{v['mean']:.2f} ± {v['std']:.2f}"
+
+        red = f"{e['reduction_pct']:.0f} %" if "reduction_pct" in e else "-"
+        paper = e.get("paper_mm")
+        pp = f"{paper['dipole']:.1f} → {paper['fea']:.1f}" if paper else "-"
+        lines.append(f"{p:5s} {cell('dipole'):>16s} {cell('fea'):>16s} {red:>10s}   {pp:>14s}")
+    lines += ["", "orientation RMS, deg (mean ± std)"]
+    for p, e in summary["paths"].items():
+        cells = [
+            f"{m}: {e[m]['orientation_rms_deg']['mean']:.2f} ± "
+            f"{e[m]['orientation_rms_deg']['std']:.2f}"
+            for m in ("dipole", "fea", "exact")
+            if m in e
+        ]
+        lines.append(f"{p:5s} " + "   ".join(cells))
+    lines += [
+        "",
+        "loop compute per cycle, ms (mean ± std); paper: localisation 48, controller "
+        "0.15, model 1.44 (FEA) / 0.37 (dipole), other 1.8",
+    ]
+    for m, t in summary["timing_ms"].items():
+        cells = [
+            f"{st} {t[st]['mean']:.3f} ± {t[st]['std']:.3f}"
+            for st in ("localisation", "controller", "model", "other")
+        ]
+        lines.append(f"{m:7s} " + ", ".join(cells))
+    faults = {
+        p: {m: e[m]["faults"] for m in ("dipole", "fea", "exact") if m in e}
+        for p, e in summary["paths"].items()
+    }
+    lines += ["", f"faulted runs: {faults}"]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.experiments.magnetic import (
+        check_names,
+        result_meta,
+        run_experiment,
+        save_figures,
+        store_results,
+        summarise,
+    )
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    paths = [p.strip().upper() for p in args.paths.split(",") if p.strip()]
+    try:
+        check_names(paths, models)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    if args.trials < 1:
+        raise CommandError(f"--trials must be >= 1, got {args.trials}")
+    if args.processes not in (1, 2):
+        raise CommandError(f"--processes must be 1 or 2, got {args.processes}")
+    from tqdm import tqdm
+
+    total = len(models) * len(paths) * args.trials
+    bar = tqdm(total=total, desc="magnetic experiment", unit="run", file=sys.stderr)
+
+    def progress(r):
+        bar.set_postfix_str(f"{r.path} {r.model} #{r.trial}: {r.position_rms * 1e3:.2f} mm")
+        bar.update(1)
+
+    t0 = time.perf_counter()
+    results = run_experiment(
+        config,
+        models=models,
+        paths=paths,
+        trials=args.trials,
+        base_seed=args.seed,
+        processes=args.processes,
+        progress=progress,
+    )
+    bar.close()
+    runtime = time.perf_counter() - t0
+    summary = summarise(results)
+    summary["runtime_s"] = runtime
+    summary["figures"] = save_figures(results, args.out) if args.out else []
+    summary["run_ids"] = store_results(args.store, results, config) if args.store else []
+    summary["trials"] = [result_meta(r) for r in results]
+    command = (
+        "softmag experiment magnetic " + " ".join(sys.argv[3:])
+        if sys.argv[1:3] == ["experiment", "magnetic"]
+        else "softmag experiment magnetic"
+    )
+    text = _table(summary, runtime, command)
+    if args.json and args.json != "-":
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(summary, f, indent=2, allow_nan=True, default=float)
+        emit(summary, as_json=False, text=text + f"\n\nJSON written to {args.json}")
+    else:
+        emit(_finite(summary), as_json=bool(args.json), text=text)
+    return 0
+
+
+def _finite(value):
+    """JSON has no NaN: non-finite floats become None."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
