@@ -58,18 +58,23 @@ def transform_derivatives_uvl(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     xs = x.reshape(*x.shape[:-1], n, 3)
     Ts, dTs = segment_transform_uvl(xs[..., 0], xs[..., 1], xs[..., 2], derivatives=True)
     # Ts (..., n, 4, 4), dTs (..., n, 3, 4, 4). Prefix P_i = T_0..T_{i-1}, suffix S_i = T_{i+1}..
-    prefix = [np.broadcast_to(np.eye(4), (*Ts.shape[:-3], 4, 4))]
+    # (None stands for the identity, so no product with it is formed).
+    prefix: list[np.ndarray | None] = [None]
     for i in range(n - 1):
-        prefix.append(prefix[-1] @ Ts[..., i, :, :])
-    suffix = [np.broadcast_to(np.eye(4), (*Ts.shape[:-3], 4, 4))]
+        prefix.append(Ts[..., i, :, :] if prefix[-1] is None else prefix[-1] @ Ts[..., i, :, :])
+    suffix: list[np.ndarray | None] = [None]
     for i in range(n - 1, 0, -1):
-        suffix.insert(0, Ts[..., i, :, :] @ suffix[0])
-    T = prefix[-1] @ Ts[..., n - 1, :, :]
+        suffix.insert(0, Ts[..., i, :, :] if suffix[0] is None else Ts[..., i, :, :] @ suffix[0])
+    last = Ts[..., n - 1, :, :]
+    T = last if prefix[-1] is None else prefix[-1] @ last
     dT = np.empty((*x.shape[:-1], 3 * n, 4, 4))
     for i in range(n):
-        dT[..., 3 * i : 3 * i + 3, :, :] = (
-            prefix[i][..., None, :, :] @ dTs[..., i, :, :, :] @ suffix[i][..., None, :, :]
-        )
+        d = dTs[..., i, :, :, :]
+        if prefix[i] is not None:
+            d = prefix[i][..., None, :, :] @ d
+        if suffix[i] is not None:
+            d = d @ suffix[i][..., None, :, :]
+        dT[..., 3 * i : 3 * i + 3, :, :] = d
     return T, dT
 
 
