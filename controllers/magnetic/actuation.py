@@ -47,6 +47,16 @@ def _generic_rows(
 ) -> np.ndarray:
     """α from field_and_gradient: points (k, v, 2), directions (k, 2) → (k, 4, n_coils)."""
     k = points.shape[0]
+    terms = getattr(model, "planar_terms", None)
+    if terms is not None:
+        t = terms(points.reshape(-1, 2)).reshape(k, voxels, 6, model.n_coils)
+        out = np.empty((k, 4, model.n_coils))
+        out[:, 0:2] = t[:, :, 0:2].mean(axis=1)
+        s = t[:, :, 2:6].sum(axis=1)  # (k, 4, n): Gxx, Gxy, Gyx, Gyy
+        w = (moment / voxels) * directions
+        out[:, 2] = w[:, 0:1] * s[:, 0] + w[:, 1:2] * s[:, 2]
+        out[:, 3] = w[:, 0:1] * s[:, 1] + w[:, 1:2] * s[:, 3]
+        return out
     b, g = model.field_and_gradient(points.reshape(-1, 2))
     b = b.reshape(k, voxels, model.n_coils, 3)
     g = g.reshape(k, voxels, model.n_coils, 3, 3)

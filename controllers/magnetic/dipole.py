@@ -122,6 +122,23 @@ class DipoleModel:
         assert g is not None
         return b, g
 
+    def planar_terms(self, xy: np.ndarray) -> np.ndarray:
+        """In-plane field and gradient components at points on the plane (batched fast path).
+
+        Returns
+        -------
+        ndarray, shape (m, 6, n_coils)
+            (B_x, B_y, ∂Bx/∂x, ∂Bx/∂y, ∂By/∂x, ∂By/∂y) per unit current, T/A and T/(A·m).
+        """
+        points = np.zeros((xy.shape[0], 3))
+        points[:, :2] = xy
+        b, g = dipole_field_and_gradient(points, self.positions, self.moments)
+        assert g is not None
+        out = np.empty((xy.shape[0], 6, self.n_coils))
+        out[:, 0:2] = np.swapaxes(b[..., :2], 1, 2)
+        out[:, 2:6] = np.moveaxis(g[..., :2, :2].reshape(xy.shape[0], self.n_coils, 4), 1, 2)
+        return out
+
     def weighted_planar_sums(
         self, xy: np.ndarray, b_weight: float, g_weight: np.ndarray
     ) -> np.ndarray:

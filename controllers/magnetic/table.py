@@ -186,6 +186,23 @@ class TableModel:
         """B per unit current, (n, n_coils, 3) T/A at points (n, 2|3) m."""
         return self.field_and_gradient(points)[0]
 
+    def planar_terms(self, xy: np.ndarray) -> np.ndarray:
+        """In-plane field and gradient components at points on the plane (batched fast path).
+
+        Parameters
+        ----------
+        xy : ndarray, shape (m, 2)
+            Points, m (not validated).
+
+        Returns
+        -------
+        ndarray, shape (m, 6, n_coils)
+            (B_x, B_y, ∂Bx/∂x, ∂Bx/∂y, ∂By/∂x, ∂By/∂y) per unit current, T/A and T/(A·m).
+        """
+        idx, w = self._cells(xy)
+        gathered = self._planar.take(idx, axis=0)  # (m, 4, 6k)
+        return np.einsum("mc,mcq->mq", w, gathered).reshape(xy.shape[0], 6, self.n_coils)
+
     def weighted_planar_sums(
         self, xy: np.ndarray, b_weight: float, g_weight: np.ndarray
     ) -> np.ndarray:

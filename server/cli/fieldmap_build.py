@@ -1,0 +1,87 @@
+"""``softmag fieldmap build``: tabulate the exact model on the dish grid (or import COMSOL)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from server.cli import CommandError, emit
+from server.config import ConfigError, load_config
+from server.magnetic_models import (
+    FieldMapError,
+    build_table,
+    default_table_path,
+    read_comsol_csv,
+    save_table,
+)
+
+COMMAND = ("fieldmap", "build")
+HELP = "build the field look-up table from the exact model (or import COMSOL exports)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--out", metavar="PATH", help="table file (.npz); default: the fea cache")
+    parser.add_argument("--pitch-mm", type=float, help="grid pitch (default magnetic.table.pitch)")
+    parser.add_argument("--half-width-mm", type=float, help="grid half width (default config)")
+    parser.add_argument(
+        "--from-comsol",
+        nargs="+",
+        metavar="CSV",
+        help="import COMSOL grid exports instead, one file per coil in coil order",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    if args.from_comsol and (args.pitch_mm or args.half_width_mm):
+        raise CommandError("--pitch-mm/--half-width-mm apply to built tables, not imports")
+    start = time.perf_counter()
+    try:
+        if args.from_comsol:
+            if not args.out:
+                raise CommandError("--from-comsol needs --out PATH for the imported table")
+            table = read_comsol_csv(args.from_comsol)
+            meta = {"source": "COMSOL import: " + ", ".join(args.from_comsol)}
+        else:
+            table, meta = build_table(
+                config,
+                pitch=None if args.pitch_mm is None else args.pitch_mm * 1e-3,
+                half_width=None if args.half_width_mm is None else args.half_width_mm * 1e-3,
+                progress=not args.no_progress,
+            )
+    except (FieldMapError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    seconds = time.perf_counter() - start
+    if args.out:
+        path = Path(args.out)
+    elif args.pitch_mm or args.half_width_mm:
+        raise CommandError(
+            "a non-default grid needs --out PATH (the cache holds the configured one)"
+        )
+    else:
+        path = default_table_path(config)
+    save_table(path, table, meta)
+    ny, nx = len(table.y), len(table.x)
+    result = {
+        "path": str(path),
+        "nodes": nx * ny,
+        "grid": [nx, ny],
+        "pitch_mm": table.pitch * 1e3,
+        "coils": table.n_coils,
+        "seconds": seconds,
+        "goal_seconds": 60.0,
+        "source": meta["source"],
+    }
+    text = (
+        f"table {nx} × {ny} nodes at {table.pitch * 1e3:g} mm, {table.n_coils} coils, "
+        f"{seconds:.1f} s (goal < 60 s)\nsaved {path}"
+    )
+    emit(result, as_json=args.json, text=text)
+    return 0
