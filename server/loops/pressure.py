@@ -1,0 +1,301 @@
+"""The soft arm's chamber-pressure loop: BMP280 readings → PID → pump duty and vent valve, 100 Hz.
+
+Paper 001: "A PID control algorithm adjusts the solenoid valve to precisely maintain the pressure
+at the setpoint"; the chamber is switched to the inflation or the deflation side. Here one PID per
+chamber (:class:`controllers.pid.PID`) gives u ∈ [−1, 1]: u > 0 is the inflation pump's PWM duty,
+u < −vent_threshold opens the vent valve for the cycle.
+
+This module is the one place pressure limits are enforced: a set-point outside
+``[setpoint_min_pa, setpoint_max_pa]`` (``soft_control.toml``) is refused with a ValueError. A
+reading that is NaN, at or beyond the sensor's range limits, or stale (bit-identical for
+``stale_cycles`` cycles) puts the loop in its safe state — pumps off, vent open or valve closed
+per ``safe_state`` — latched until :meth:`PressureLoop.clear_fault`.
+
+Threading: :meth:`cycle` runs on the loop's own thread (the server) or inline under a
+``VirtualClock`` (headless); :meth:`set_setpoints`, :meth:`status` and :meth:`clear_fault` may
+be called from any thread.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.pid import PID, PIDGains
+from server.clock import Clock
+from server.rigs.soft import Pneumatics
+
+__all__ = [
+    "PressureLoop",
+    "PressureLoopParams",
+    "PressureStatus",
+    "pressure_loop_params_from_config",
+]
+
+
+@dataclass(frozen=True)
+class PressureLoopParams:
+    """Settings of the pressure loop (``soft_control.toml`` ``[pressure]``).
+
+    Attributes
+    ----------
+    gains : PIDGains
+        PID on the pressure error in Pa, output in [−1, 1].
+    rate_hz : float
+        Control rate, Hz.
+    setpoint_limits : (float, float)
+        Allowed set-points, Pa absolute.
+    sensor_range : (float, float)
+        Sensor range, Pa absolute; readings at or beyond it are saturated.
+    safe_vent : bool
+        Safe state vents (True) or holds (False).
+    stale_cycles : int
+        Identical consecutive readings that count as stale.
+    vent_threshold : float
+        PID output below −threshold opens the vent.
+    """
+
+    gains: PIDGains
+    rate_hz: float
+    setpoint_limits: tuple[float, float]
+    sensor_range: tuple[float, float]
+    safe_vent: bool
+    stale_cycles: int
+    vent_threshold: float
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"pressure loop rate_hz must be > 0, got {self.rate_hz}")
+        lo, hi = self.setpoint_limits
+        slo, shi = self.sensor_range
+        if not lo < hi:
+            raise ValueError(f"setpoint limits must be lo < hi, got {self.setpoint_limits}")
+        if not (slo < lo and hi < shi):
+            raise ValueError(
+                f"setpoint limits {self.setpoint_limits} must lie strictly inside the sensor "
+                f"range {self.sensor_range}: a set-point the sensor cannot read can't be held"
+            )
+        if self.stale_cycles < 2:
+            raise ValueError(f"stale_cycles must be >= 2, got {self.stale_cycles}")
+        if not 0 <= self.vent_threshold < 1:
+            raise ValueError(f"vent_threshold must be in [0, 1), got {self.vent_threshold}")
+
+
+def pressure_loop_params_from_config(section: Mapping[str, Any]) -> PressureLoopParams:
+    """Parameters from the ``soft_control`` section of the merged configuration."""
+    try:
+        p = section["pressure"]
+        pid = p["pid"]
+        safe = p["safe_state"]
+        if safe not in ("vent", "hold"):
+            raise ValueError(
+                f"soft_control.pressure.safe_state must be 'vent' or 'hold', got {safe!r}"
+            )
+        return PressureLoopParams(
+            gains=PIDGains(
+                kp=float(pid["kp"]),
+                ki=float(pid["ki"]),
+                kd=float(pid["kd"]),
+                output_limit=float(pid["output_limit"]),
+                integral_limit=float(pid["integral_limit"]),
+                derivative_tau=float(pid["derivative_tau_s"]),
+            ),
+            rate_hz=float(p["rate_hz"]),
+            setpoint_limits=(float(p["setpoint_min_pa"]), float(p["setpoint_max_pa"])),
+            sensor_range=tuple(float(v) for v in p["sensor_range_pa"]),  # type: ignore[arg-type]
+            safe_vent=safe == "vent",
+            stale_cycles=int(p["stale_cycles"]),
+            vent_threshold=float(pid["vent_threshold"]),
+        )
+    except KeyError as exc:
+        raise ValueError(f"soft_control config: missing key {exc}") from exc
+
+
+@dataclass(frozen=True)
+class PressureStatus:
+    """Snapshot of the loop after a cycle (all arrays shape (n,), Pa unless stated).
+
+    Attributes
+    ----------
+    t : float
+        Clock time of the cycle, s.
+    setpoints : ndarray
+        NaN where a chamber is idle (no set-point: pump off, valve closed).
+    readings : ndarray
+        Last sensor readings.
+    pump : ndarray
+        Pump duty commanded, [0, 1].
+    vent : ndarray of bool
+    fault : str or None
+        Why the loop is in its safe state ("nan", "range", "stale"), None when regulating.
+    cycles : int
+    """
+
+    t: float
+    setpoints: np.ndarray
+    readings: np.ndarray
+    pump: np.ndarray
+    vent: np.ndarray
+    fault: str | None
+    cycles: int
+
+
+class PressureLoop:
+    """PID pressure regulation of every chamber of a :class:`~server.rigs.soft.Pneumatics`.
+
+    Parameters
+    ----------
+    pneumatics : Pneumatics
+        Simulated or hardware chambers.
+    params : PressureLoopParams
+        Gains, limits and safe-state policy (:func:`pressure_loop_params_from_config`).
+    clock : Clock
+        The rig's clock: the PID's dt is measured on it; :meth:`run_for` sleeps on it.
+    rate_hz : float, optional
+        Overrides ``params.rate_hz``.
+    """
+
+    def __init__(
+        self,
+        pneumatics: Pneumatics,
+        params: PressureLoopParams,
+        clock: Clock,
+        rate_hz: float | None = None,
+    ) -> None:
+        self.pneumatics = pneumatics
+        self.params = params
+        self.clock = clock
+        self.rate_hz = float(params.rate_hz if rate_hz is None else rate_hz)
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.n = int(pneumatics.n_chambers)
+        self._pid = PID(params.gains, self.n)
+        self._lock = threading.Lock()
+        self._setpoints = np.full(self.n, np.nan)
+        self._fault: str | None = None
+        self._last_reading: np.ndarray | None = None
+        self._repeats = 0
+        self._last_t: float | None = None
+        self._cycles = 0
+        self._status = PressureStatus(
+            t=clock.now(),
+            setpoints=self._setpoints.copy(),
+            readings=np.full(self.n, np.nan),
+            pump=np.zeros(self.n),
+            vent=np.zeros(self.n, bool),
+            fault=None,
+            cycles=0,
+        )
+
+    # --- any thread ---------------------------------------------------------------------------
+    def set_setpoints(self, pressures_pa: np.ndarray) -> None:
+        """New absolute set-points, shape (n,), Pa; NaN makes a chamber idle.
+
+        Raises
+        ------
+        ValueError
+            A finite set-point outside the configured limits (the only place they are enforced).
+        """
+        p = np.asarray(pressures_pa, float)
+        if p.shape != (self.n,):
+            raise ValueError(f"set-points must have shape ({self.n},), got {p.shape}")
+        lo, hi = self.params.setpoint_limits
+        finite = np.isfinite(p)
+        if np.any(np.isinf(p)) or np.any(finite & ((p < lo) | (p > hi))):
+            raise ValueError(
+                f"pressure set-points must be within [{lo / 1e3:.1f}, {hi / 1e3:.1f}] kPa "
+                f"absolute (or NaN for idle), got {np.round(p / 1e3, 3).tolist()} kPa"
+            )
+        with self._lock:
+            self._setpoints = p.copy()
+
+    def setpoints(self) -> np.ndarray:
+        with self._lock:
+            return self._setpoints.copy()
+
+    def status(self) -> PressureStatus:
+        with self._lock:
+            return self._status
+
+    def clear_fault(self) -> None:
+        """Leave the safe state; regulation resumes at the next cycle from a reset PID."""
+        with self._lock:
+            self._fault = None
+            self._repeats = 0
+            self._last_reading = None
+            self._pid.reset()
+
+    # --- loop thread --------------------------------------------------------------------------
+    def _check(self, reading: np.ndarray) -> str | None:
+        if np.any(np.isnan(reading)):
+            return "nan"
+        lo, hi = self.params.sensor_range
+        if np.any(reading <= lo) or np.any(reading >= hi):
+            return "range"
+        if self._last_reading is not None and np.array_equal(reading, self._last_reading):
+            self._repeats += 1
+        else:
+            self._repeats = 0
+        self._last_reading = reading.copy()
+        if self._repeats >= self.params.stale_cycles - 1:
+            return "stale"
+        return None
+
+    def cycle(self) -> PressureStatus:
+        """One control period: read, check, PID, actuate. Returns the new status."""
+        now = self.clock.now()
+        reading = np.asarray(self.pneumatics.read_pressures(), float)
+        with self._lock:
+            setpoints = self._setpoints.copy()
+            fault = self._fault
+            if fault is None:
+                fault = self._check(reading)
+                self._fault = fault
+            dt = 1.0 / self.rate_hz if self._last_t is None else now - self._last_t
+            self._last_t = now
+            if fault is None and dt > 0:
+                active = np.isfinite(setpoints)
+                u = self._pid.update(np.where(active, setpoints, reading), reading, dt)
+                u = np.where(active, u, 0.0)
+                pump = np.clip(u, 0.0, 1.0)
+                vent = u < -self.params.vent_threshold
+            else:
+                pump = np.zeros(self.n)
+                vent = np.full(self.n, self.params.safe_vent and fault is not None)
+        if fault is not None:
+            self.pneumatics.safe(vent=self.params.safe_vent)
+            with self._lock:
+                self._pid.reset()
+        else:
+            self.pneumatics.actuate(pump, vent)
+        with self._lock:
+            self._cycles += 1
+            self._status = PressureStatus(
+                t=now,
+                setpoints=setpoints,
+                readings=reading,
+                pump=pump,
+                vent=vent,
+                fault=fault,
+                cycles=self._cycles,
+            )
+            return self._status
+
+    def run_for(self, seconds: float) -> PressureStatus:
+        """Cycle at the loop rate for ``seconds`` of clock time (headless use with a
+        ``VirtualClock``; on a wall clock this blocks like the loop thread would)."""
+        if seconds < 0:
+            raise ValueError(f"seconds must be >= 0, got {seconds}")
+        period = 1.0 / self.rate_hz
+        t = self.clock.now()
+        end = t + seconds
+        status = self.status()
+        while t < end - 1e-12:
+            status = self.cycle()
+            t += period
+            self.clock.sleep_until(t)
+        return status

@@ -1,0 +1,634 @@
+"""The simulated soft arm: one twin object behind the rig's devices, and its batched settle.
+
+:class:`SimSoftArm` holds the state of the whole rig — motor positions, the tendons' friction
+state, chamber pressures, the bellows' natural lengths — and integrates it lazily up to
+``clock.now()`` whenever a device touches it (fixed step ``[motors] step_s``): motors ramp to
+their targets, tendons pass through their friction play, pumps and valves move air, each
+bellows' natural length follows its pressure with a first-order lag, the sensors sample. The
+shape (and the camera's pose) is solved only when asked for: the static rod of :mod:`.rod` under
+gravity, from the rest shape the tendons and pressures impose (:mod:`.transmission`).
+
+:meth:`SimSoftArm.settle` is the batched steady-state path for datasets. It shares with the
+time-domain path, function for function:
+
+* motor units → tendon displacement (the controller's motor constants from ``soft.toml``);
+* the friction play (:func:`.transmission.play`, same dead bands), run through the commands in
+  their given order from the twin's current friction state — equal to the time-domain result
+  because motors move monotonically to each target and the play is rate-independent (up to the
+  capstan growth of the C2 ropes' dead band, which the time domain evaluates along C1's moving
+  bend and the settle at C1's final bend: differences of order 1e-5 rad);
+* the imposed shape, true coupling and bore clearance (:func:`.transmission.imposed_shape`) and
+  the axial balance (:func:`.transmission.segment_lengths`);
+* the natural length at the chamber pressure (:func:`controllers.soft.bellows.natural_length`;
+  the lag has decayed at steady state);
+* the rod statics (:func:`.rod.solve_rod`, same model) and the camera's noise model
+  (:func:`.camera.measured_pose`).
+
+What it does not integrate is the pressure loop itself: the chamber pressure is taken as the
+set-point clamped to the loop's limits (``soft_control.toml``) plus the loop's steady ripple, a
+Gaussian of ``[settle] pressure_sigma_pa``. After a settle the twin is left where the last
+command put it (motors at the last targets, friction state, pressures), so a time-domain run can
+continue from it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.soft.arm import ArmParams, SegmentParams, arm_params_from_config
+from controllers.soft.bellows import natural_length, rest_length
+from server.clock import Clock
+from server.rigs.soft import SoftDevices
+from server.sim.soft.actuators import AxisLimits, MotorBank, SimTendonMotors
+from server.sim.soft.camera import CameraParams, SimPoseCamera, measured_pose
+from server.sim.soft.pneumatics import (
+    ChamberParams,
+    PressureSensor,
+    SensorParams,
+    SimPneumatics,
+    chamber_pressure_rate,
+)
+from server.sim.soft.rod import RodModel, RodSolution, solve_rod
+from server.sim.soft.transmission import (
+    TransmissionParams,
+    imposed_shape,
+    play,
+    play_half_width,
+    segment_lengths,
+)
+
+__all__ = [
+    "BellowsMechanics",
+    "SettleResult",
+    "SimSoftArm",
+    "TwinParams",
+    "bellows_mechanics",
+    "sim_soft_devices",
+    "twin_params_from_config",
+]
+
+
+@dataclass(frozen=True)
+class BellowsMechanics:
+    """Derived mechanics of one segment (see ``soft_sim.toml`` for the reasoning).
+
+    Attributes
+    ----------
+    mean_radius : float
+        R_m = inner radius + wall/2 + convolution height/2, m.
+    effective_area : float
+        π R_m², m² (pressure area and volume per unit length).
+    axial_stiffness : float
+        k_ax = A Δp/ΔL from the pressure–length calibration, N/m.
+    bending_stiffness : float
+        Bare bellows EI = k_ax L_rest R_m²/2, N·m².
+    tube_bending_stiffness : float
+        E I of a plain silicone tube of the same wall (for comparison), N·m².
+    torsional_stiffness : float
+        G J of the plain tube, N·m² (convolutions barely soften torsion).
+    mass : float
+        Distributed mass: wall, rings and (C1) the Teflon tubes, kg.
+    tendon_axial_stiffness : float
+        One tendon, motor to anchor, N/m.
+    tendon_bending_stiffness : float
+        K_t = 2 k r² L_zero, N·m².
+    """
+
+    mean_radius: float
+    effective_area: float
+    axial_stiffness: float
+    bending_stiffness: float
+    tube_bending_stiffness: float
+    torsional_stiffness: float
+    mass: float
+    tendon_axial_stiffness: float
+    tendon_bending_stiffness: float
+
+
+@dataclass(frozen=True)
+class TwinParams:
+    """Everything the twin needs, built by :func:`twin_params_from_config`."""
+
+    arm: ArmParams
+    mechanics: tuple[BellowsMechanics, ...]
+    rod: RodModel
+    transmission: TransmissionParams
+    bellows_response_time: float
+    step: float
+    motor_limits: tuple[AxisLimits, AxisLimits]
+    chambers: ChamberParams
+    sensor: SensorParams
+    camera: CameraParams
+    backbone_samples: int
+    settle_pressure_sigma: float
+    setpoint_limits: tuple[float, float]
+    effects: Mapping[str, bool]
+
+
+def _req(table: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in table:
+        raise ValueError(f"soft_sim config: missing '{where}.{key}'")
+    return table[key]
+
+
+def bellows_mechanics(
+    segment: SegmentParams,
+    twin: Mapping[str, Any],
+    material: Mapping[str, Any],
+    path_before: float,
+) -> BellowsMechanics:
+    """Mechanics of one segment from its geometry (``soft.toml``) and twin physics.
+
+    Parameters
+    ----------
+    segment : SegmentParams
+        Controller geometry and bellows calibration.
+    twin : mapping
+        The segment's ``soft_sim.toml`` table (``c1``/``c2``).
+    material : mapping
+        ``soft_sim.toml`` ``[material]``.
+    path_before : float
+        Length of the segments before this one (a tendon's path through them), m.
+    """
+    name = segment.name
+    e = float(_req(material, "silicone_modulus_pa", "material"))
+    nu = float(_req(material, "silicone_poisson", "material"))
+    rho = float(_req(material, "silicone_density_kg_m3", "material"))
+    r_in = segment.inner_diameter / 2
+    r_out = r_in + segment.wall
+    r_m = r_in + segment.wall / 2 + float(_req(twin, "convolution_height_m", name)) / 2
+    area = np.pi * r_m**2
+    p, length = segment.bellows_pressure, segment.bellows_length
+    slope = (length[-1] - length[0]) / (p[-1] - p[0])  # m/Pa over the calibrated range
+    k_ax = area / slope
+    l_rest = rest_length(segment)
+    ei = k_ax * l_rest * r_m**2 / 2
+    i_tube = np.pi / 4 * (r_out**4 - r_in**4)
+    gj = e / (2 * (1 + nu)) * 2 * i_tube
+    wall_area = np.pi * (r_out**2 - r_in**2)
+    mass = rho * wall_area * l_rest * float(_req(twin, "developed_length_factor", name))
+    mass += int(_req(twin, "rings", name)) * float(_req(twin, "ring_mass_kg", name))
+    tendon = _req(twin, "tendon", name)
+    t_out = float(_req(tendon, "outer_diameter_m", f"{name}.tendon"))
+    t_in = float(_req(tendon, "inner_diameter_m", f"{name}.tendon"))
+    t_area = np.pi / 4 * (t_out**2 - t_in**2)
+    mass += 4 * float(_req(tendon, "density_kg_m3", f"{name}.tendon")) * t_area * l_rest
+    path = float(_req(tendon, "feed_length_m", f"{name}.tendon")) + path_before
+    path += segment.zero_length
+    k_t = float(_req(tendon, "modulus_pa", f"{name}.tendon")) * t_area / path
+    return BellowsMechanics(
+        mean_radius=r_m,
+        effective_area=area,
+        axial_stiffness=k_ax,
+        bending_stiffness=ei,
+        tube_bending_stiffness=e * i_tube,
+        torsional_stiffness=gj,
+        mass=mass,
+        tendon_axial_stiffness=k_t,
+        tendon_bending_stiffness=2 * k_t * segment.tendon_radius**2 * segment.zero_length,
+    )
+
+
+def twin_params_from_config(config: Mapping[str, Any]) -> TwinParams:
+    """Build the twin's parameters from the merged configuration tree.
+
+    Parameters
+    ----------
+    config : mapping
+        ``load_config()``: sections ``soft`` (geometry), ``soft_sim`` (twin physics) and
+        ``soft_control`` (pressure limits, sensor range).
+    """
+    arm = arm_params_from_config(_req(config, "soft", "<root>"))
+    sim = _req(config, "soft_sim", "<root>")
+    ctl = _req(_req(config, "soft_control", "<root>"), "pressure", "soft_control")
+    effects = {k: bool(v) for k, v in _req(sim, "effects", "soft_sim").items()}
+    for key in ("gravity", "tendon_stretch", "tendon_friction", "true_coupling"):
+        if key not in effects:
+            raise ValueError(f"soft_sim config: missing 'effects.{key}'")
+    material = _req(sim, "material", "soft_sim")
+    names = [s.name for s in arm.segments]
+    tables = [_req(sim, n, "soft_sim") for n in names]
+    mech = []
+    before = 0.0
+    for seg, table in zip(arm.segments, tables, strict=True):
+        mech.append(bellows_mechanics(seg, table, material, before))
+        before += seg.zero_length
+    rod_cfg = _req(sim, "rod", "soft_sim")
+    stretch = effects["tendon_stretch"]
+    ei = np.array(
+        [
+            [m.bending_stiffness, m.bending_stiffness * float(t["stiffness_taper"])]
+            for m, t in zip(mech, tables, strict=True)
+        ]
+    )
+    gj = np.array(
+        [
+            [m.torsional_stiffness, m.torsional_stiffness * float(t["stiffness_taper"])]
+            for m, t in zip(mech, tables, strict=True)
+        ]
+    )
+    gravity = np.asarray(_req(rod_cfg, "gravity_mps2", "rod"), float)
+    if not effects["gravity"]:
+        gravity = np.zeros(3)
+    rod = RodModel(
+        n_elements=int(_req(rod_cfg, "n_elements", "rod")),
+        bending_stiffness=ei,
+        torsional_stiffness=gj,
+        tendon_stiffness=np.array(
+            [m.tendon_bending_stiffness if stretch else np.inf for m in mech]
+        ),
+        segment_mass=np.array([m.mass for m in mech]),
+        mass_taper=np.array(
+            [float(_req(t, "mass_taper", n_)) for t, n_ in zip(tables, names, strict=True)]
+        ),
+        end_mass=np.array(
+            [float(_req(t, "end_mass_kg", n_)) for t, n_ in zip(tables, names, strict=True)]
+        ),
+        gravity=gravity,
+        tol=float(_req(rod_cfg, "tol_rad", "rod")),
+        max_iter=int(_req(rod_cfg, "max_iter", "rod")),
+        relaxation=float(_req(rod_cfg, "relaxation", "rod")),
+        anderson=int(_req(rod_cfg, "anderson", "rod")),
+    )
+    friction = effects["tendon_friction"]
+    coupling = effects["true_coupling"]
+    tendon_tables = [t["tendon"] for t in tables]
+    transmission = TransmissionParams(
+        friction_play=np.array(
+            [float(t["friction_play_m"]) if friction else 0.0 for t in tendon_tables]
+        ),
+        capstan_mu=np.array([float(t.get("capstan_mu", 0.0)) for t in tendon_tables]),
+        coupling_k=np.array(
+            [
+                float(t.get("coupling_k", s.decoupling_k)) if coupling else s.decoupling_k
+                for t, s in zip(tendon_tables, arm.segments, strict=True)
+            ]
+        ),
+        bore_clearance=np.array(
+            [float(t.get("bore_clearance_m", 0.0)) if coupling else 0.0 for t in tendon_tables]
+        ),
+        tendon_axial_stiffness=np.array(
+            [m.tendon_axial_stiffness if stretch else np.inf for m in mech]
+        ),
+        bellows_axial_stiffness=np.array([m.axial_stiffness for m in mech]),
+    )
+    motors = _req(sim, "motors", "soft_sim")
+    limits = []
+    for name in names:
+        t = _req(motors, name, "motors")
+        lo, hi = (int(v) for v in _req(t, "range_units", f"motors.{name}"))
+        limits.append(
+            AxisLimits(
+                max_speed=float(_req(t, "max_speed_units_s", f"motors.{name}")),
+                max_accel=float(_req(t, "max_accel_units_s2", f"motors.{name}")),
+                range_units=(lo, hi),
+            )
+        )
+    pn = _req(sim, "pneumatics", "soft_sim")
+    vent = _req(pn, "vent", "pneumatics")
+    chambers = ChamberParams(
+        effective_area=np.array([m.effective_area for m in mech]),
+        dead_volume=np.array(
+            [float(_req(_req(pn, n_, "pneumatics"), "dead_volume_m3", n_)) for n_ in names]
+        ),
+        pump_free_flow=float(_req(pn["pump"], "free_flow_m3_s", "pneumatics.pump")),
+        pump_shutoff_gauge=float(_req(pn["pump"], "shutoff_gauge_pa", "pneumatics.pump")),
+        vent_cd_area=float(_req(vent, "discharge_coefficient", "pneumatics.vent"))
+        * np.pi
+        / 4
+        * float(_req(vent, "orifice_diameter_m", "pneumatics.vent")) ** 2,
+        sink_pressure=float(_req(vent, "sink_pa", "pneumatics.vent")),
+        leak_area=float(_req(_req(pn, "leak", "pneumatics"), "area_m2", "pneumatics.leak")),
+        laminar_dp=float(_req(vent, "laminar_dp_pa", "pneumatics.vent")),
+        atmosphere=float(_req(pn, "atmosphere_pa", "pneumatics")),
+        temperature=float(_req(pn, "temperature_k", "pneumatics")),
+        gas_constant=float(_req(pn, "gas_constant_j_kgk", "pneumatics")),
+        gamma=float(_req(pn, "heat_capacity_ratio", "pneumatics")),
+    )
+    sensor_cfg = _req(sim, "sensor", "soft_sim")
+    lo, hi = (float(v) for v in _req(ctl, "sensor_range_pa", "soft_control.pressure"))
+    cam = _req(sim, "camera", "soft_sim")
+    return TwinParams(
+        arm=arm,
+        mechanics=tuple(mech),
+        rod=rod,
+        transmission=transmission,
+        bellows_response_time=float(_req(sim["bellows"], "response_time_s", "bellows")),
+        step=float(_req(motors, "step_s", "motors")),
+        motor_limits=(limits[0], limits[1]),
+        chambers=chambers,
+        sensor=SensorParams(
+            noise=float(_req(sensor_cfg, "noise_pa", "sensor")),
+            rate_hz=float(_req(sensor_cfg, "rate_hz", "sensor")),
+            range_pa=(lo, hi),
+        ),
+        camera=CameraParams(
+            rate_hz=float(_req(cam, "rate_hz", "camera")),
+            position_noise=float(_req(cam, "position_noise_m", "camera")),
+            angle_noise=float(_req(cam, "angle_noise_rad", "camera")),
+        ),
+        backbone_samples=int(_req(cam, "backbone_samples_per_segment", "camera")),
+        settle_pressure_sigma=float(_req(sim["settle"], "pressure_sigma_pa", "settle")),
+        setpoint_limits=(
+            float(_req(ctl, "setpoint_min_pa", "soft_control.pressure")),
+            float(_req(ctl, "setpoint_max_pa", "soft_control.pressure")),
+        ),
+        effects=effects,
+    )
+
+
+@dataclass(frozen=True)
+class SettleResult:
+    """Everything a batched settle produced (shapes for N commands).
+
+    Attributes
+    ----------
+    measured : ndarray, shape (N, 6)
+        Camera pose (x, y, z, yaw, pitch, roll), m and rad, with the camera's noise.
+    true_pose : ndarray, shape (N, 6)
+        Noise-free tip pose.
+    q_rest : ndarray, shape (N, 6)
+        Rest shape the tendons and pressures imposed, (α, θ, L) per segment.
+    pressures : ndarray, shape (N, 2)
+        Chamber pressures used, Pa.
+    rod : RodSolution
+        The loaded rods (node frames for drawing).
+    """
+
+    measured: np.ndarray
+    true_pose: np.ndarray
+    q_rest: np.ndarray
+    pressures: np.ndarray
+    rod: RodSolution
+
+
+class SimSoftArm:
+    """The simulated soft arm (two segments): state, lazy integration, devices, batched settle.
+
+    Parameters
+    ----------
+    config : mapping
+        Merged configuration (``load_config()``), sections ``soft``, ``soft_sim``,
+        ``soft_control``.
+    seed : int
+        Seeds the sensor and camera noise (deterministic runs).
+    clock : Clock
+        The rig's clock; the twin integrates up to ``clock.now()`` when touched.
+    """
+
+    def __init__(self, config: Mapping[str, Any], seed: int, clock: Clock) -> None:
+        self.params = twin_params_from_config(config)
+        p = self.params
+        if p.arm.n_segments != 2:
+            raise ValueError(f"the twin is a two-segment arm, config has {p.arm.n_segments}")
+        self.clock = clock
+        self.lock = threading.RLock()
+        sensor_seq, camera_seq = np.random.SeedSequence(seed).spawn(2)
+        self._units = np.array([s.motor_units_per_m for s in p.arm.segments])
+        self._c1 = MotorBank(4, p.motor_limits[0])
+        self._c2 = MotorBank(4, p.motor_limits[1])
+        self._delivered = np.zeros((2, 4))
+        atm = p.chambers.atmosphere
+        self._pressure = np.full(2, atm)
+        self._natural = np.array([natural_length(atm, s) for s in p.arm.segments], float)
+        self._t = clock.now()
+        self._q_rest = self._compute_rest()
+        self._rod_cache: tuple[bytes, RodSolution] | None = None
+        self._sensor = PressureSensor(p.sensor, 2, np.random.default_rng(sensor_seq))
+        self._sensor.observe(self._t, self._pressure)
+        self.pneumatics = SimPneumatics(2, self.advance, self._sensor, self.lock)
+        self.motors = SimTendonMotors(self._c1, self._c2, self.advance, self.lock)
+        self.camera = SimPoseCamera(
+            p.camera, self._true_tip_synced, clock.now, np.random.default_rng(camera_seq), self.lock
+        )
+
+    # --- shared physics -------------------------------------------------------------------
+    def _half_widths(self, theta1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tp = self.params.transmission
+        return play_half_width(tp, 0, np.zeros_like(theta1)), play_half_width(tp, 1, theta1)
+
+    def _rest_from(self, delivered: np.ndarray, natural: np.ndarray) -> np.ndarray:
+        """Rest shape (…, 6) from delivered displacements (…, 2, 4) and natural lengths (…, 2)."""
+        q = imposed_shape(delivered, self.params.arm, self.params.transmission)
+        return self._with_lengths(q, natural)
+
+    def _with_lengths(self, imposed: np.ndarray, natural: np.ndarray) -> np.ndarray:
+        q = imposed.copy()
+        q[..., 2::3] = segment_lengths(imposed[..., 2::3], natural, self.params.transmission)
+        return q
+
+    def _compute_rest(self) -> np.ndarray:
+        self._imposed = imposed_shape(self._delivered, self.params.arm, self.params.transmission)
+        return self._with_lengths(self._imposed, self._natural)
+
+    def _theta1(self, delivered: np.ndarray) -> np.ndarray:
+        """θ of segment 1 for delivered displacements (…, 2, 4) (C1 does not see C2)."""
+        return imposed_shape(delivered, self.params.arm, self.params.transmission)[..., 1]
+
+    # --- time domain ----------------------------------------------------------------------
+    def advance(self) -> None:
+        """Integrate the rig up to ``clock.now()`` (fixed step, the last step shortened)."""
+        with self.lock:
+            now = self.clock.now()
+            p = self.params
+            tp = p.transmission
+            friction = bool(np.any(tp.friction_play > 0))
+            while self._t < now - 1e-12:
+                dt = min(p.step, now - self._t)
+                moving = not (self._c1.settled and self._c2.settled)
+                if moving:
+                    self._c1.step(dt)
+                    self._c2.step(dt)
+                    d = np.stack([self._c1.position, self._c2.position]) / self._units[:, None]
+                    if friction:
+                        h1, _ = self._half_widths(np.zeros(()))
+                        y1 = play(self._delivered[0], d[0], h1)
+                        theta1 = self._theta1(np.stack([y1, self._delivered[1]]))
+                        _, h2 = self._half_widths(theta1)
+                        self._delivered = np.stack([y1, play(self._delivered[1], d[1], h2)])
+                    else:
+                        self._delivered = d
+                    self._imposed = imposed_shape(self._delivered, p.arm, tp)
+                target = np.array(
+                    [natural_length(self._pressure[i], seg) for i, seg in enumerate(p.arm.segments)]
+                )
+                self._natural = self._natural + (target - self._natural) * (
+                    1 - np.exp(-dt / p.bellows_response_time)
+                )
+                old_len = self._q_rest[2::3].copy()
+                self._q_rest = self._with_lengths(self._imposed, self._natural)
+                length = self._q_rest[2::3]
+                rate = chamber_pressure_rate(
+                    self._pressure,
+                    self.pneumatics.pump,
+                    self.pneumatics.vent,
+                    length,
+                    (length - old_len) / dt,
+                    p.chambers,
+                )
+                self._pressure = self._pressure + rate * dt
+                self._t += dt
+                self._sensor.observe(self._t, self._pressure)
+
+    def _solve_current(self) -> RodSolution:
+        key = self._q_rest.tobytes()
+        if self._rod_cache is None or self._rod_cache[0] != key:
+            self._rod_cache = (key, solve_rod(self.params.rod, self._q_rest))
+        return self._rod_cache[1]
+
+    def _true_tip_synced(self) -> np.ndarray:
+        with self.lock:
+            self.advance()
+            return self._solve_current().tip[0]
+
+    def tip_transform(self) -> np.ndarray:
+        """True T_base_tip now, shape (4, 4), m."""
+        return self._true_tip_synced()
+
+    def backbone(self) -> np.ndarray:
+        """Backbone points of the loaded rod now, shape (2·n_elements + 1, 3), base frame, m."""
+        with self.lock:
+            self.advance()
+            return self._solve_current().positions[0].copy()
+
+    def chamber_pressures(self) -> np.ndarray:
+        """True chamber pressures now, shape (2,), Pa (the sensors read these with noise)."""
+        with self.lock:
+            self.advance()
+            return self._pressure.copy()
+
+    def rest_shape(self) -> np.ndarray:
+        """Rest shape (α, θ, L per segment) the tendons and pressures impose now, shape (6,)."""
+        with self.lock:
+            self.advance()
+            return self._q_rest.copy()
+
+    def devices(self) -> SoftDevices:
+        """The rig's devices over this twin."""
+        return SoftDevices(
+            motors=self.motors,
+            pneumatics=self.pneumatics,
+            camera=self.camera,
+            clock=self.clock,
+            mode="sim",
+            backbone=self.backbone,
+        )
+
+    # --- batched steady state -------------------------------------------------------------
+    def settle_detail(
+        self,
+        c1_steps: np.ndarray,
+        c2_counts: np.ndarray,
+        pressures_pa: np.ndarray,
+        rng: np.random.Generator | None,
+    ) -> SettleResult:
+        """Steady state of a sequence of commands, batched (see the module docstring).
+
+        Parameters
+        ----------
+        c1_steps, c2_counts : array_like of int, shape (N, 4)
+            Slide steps and winder counts, in the order they are commanded.
+        pressures_pa : ndarray, shape (N, 2)
+            Chamber set-points, Pa absolute (clamped to the loop's limits, as the loop does).
+        rng : numpy Generator or None
+            Pressure ripple and camera noise; None for the noise-free steady state.
+        """
+        c1 = np.asarray(c1_steps)
+        c2 = np.asarray(c2_counts)
+        ps = np.asarray(pressures_pa, float)
+        if c1.ndim != 2 or c1.shape[1] != 4 or c2.shape != c1.shape:
+            raise ValueError(
+                f"c1_steps and c2_counts must both have shape (N, 4), got {c1.shape}, {c2.shape}"
+            )
+        if ps.shape != (c1.shape[0], 2) or not np.all(np.isfinite(ps)):
+            raise ValueError(
+                f"pressures_pa must be finite, shape ({c1.shape[0]}, 2), got {ps.shape}"
+            )
+        for bank, cmd in ((self._c1, c1), (self._c2, c2)):
+            lo, hi = bank.limits.range_units
+            if np.any(cmd != np.round(cmd)) or np.any(cmd < lo) or np.any(cmd > hi):
+                raise ValueError(f"motor commands must be integers within [{lo}, {hi}]")
+        n = c1.shape[0]
+        p = self.params
+        with self.lock:
+            self.advance()
+            d = np.stack([c1, c2], 1).astype(float) / self._units[:, None]  # (N, 2, 4)
+            delivered = d.copy()
+            tp = p.transmission
+            if np.any(tp.friction_play > 0) and n:
+                h1 = float(play_half_width(tp, 0, np.zeros(()))[0])
+                y = self._delivered[0].copy()
+                for k in range(n):
+                    y = np.clip(y, d[k, 0] - h1, d[k, 0] + h1)
+                    delivered[k, 0] = y
+                h2 = play_half_width(tp, 1, self._theta1(delivered))  # (N, 1)
+                y = self._delivered[1].copy()
+                for k in range(n):
+                    y = np.clip(y, d[k, 1] - h2[k], d[k, 1] + h2[k])
+                    delivered[k, 1] = y
+            lo, hi = p.setpoint_limits
+            pressure = np.clip(ps, lo, hi)
+            if rng is not None and p.settle_pressure_sigma > 0:
+                pressure = pressure + rng.normal(0.0, p.settle_pressure_sigma, pressure.shape)
+            natural = np.stack(
+                [natural_length(pressure[:, i], s) for i, s in enumerate(p.arm.segments)], 1
+            )
+            q_rest = self._rest_from(delivered, natural)
+            sol = solve_rod(p.rod, q_rest)
+            measured = measured_pose(sol.tip, p.camera, rng)
+            true_pose = measured_pose(sol.tip, p.camera, None)
+            if n:
+                # Leave the twin where the last command put it.
+                self._c1.set_target(c1[-1])
+                self._c2.set_target(c2[-1])
+                self._c1.position = self._c1.target.copy()
+                self._c2.position = self._c2.target.copy()
+                self._c1.velocity[:] = 0
+                self._c2.velocity[:] = 0
+                self._delivered = delivered[-1].copy()
+                self._pressure = pressure[-1].copy()
+                self._natural = natural[-1].copy()
+                self._q_rest = q_rest[-1].copy()
+                self._imposed = imposed_shape(delivered[-1], p.arm, tp)
+                self._rod_cache = None
+        return SettleResult(
+            measured=measured, true_pose=true_pose, q_rest=q_rest, pressures=pressure, rod=sol
+        )
+
+    def settle(
+        self,
+        c1_steps: np.ndarray,
+        c2_counts: np.ndarray,
+        pressures_pa: np.ndarray,
+        rng: np.random.Generator | None,
+    ) -> np.ndarray:
+        """Measured poses (N, 6) = (x, y, z, yaw, pitch, roll) at steady state of each command.
+
+        Same arguments as :meth:`settle_detail`; this is its ``measured`` field.
+        """
+        return self.settle_detail(c1_steps, c2_counts, pressures_pa, rng).measured
+
+
+def sim_soft_devices(config: Mapping[str, Any], seed: int, clock: Clock) -> SoftDevices:
+    """The simulated soft rig's devices (the default soft rig).
+
+    Parameters
+    ----------
+    config : mapping
+        Merged configuration (``load_config()``).
+    seed : int
+        Noise seed.
+    clock : Clock
+        ``WallClock`` for the server, ``VirtualClock`` for headless runs.
+
+    Returns
+    -------
+    SoftDevices
+        motors, pneumatics, camera over one :class:`SimSoftArm`; ``backbone`` draws its shape.
+    """
+    return SimSoftArm(config, seed, clock).devices()

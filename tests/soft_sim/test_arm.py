@@ -1,0 +1,152 @@
+"""The twin as a whole: PCC with its effects off, hysteresis from friction, the batched settle
+against the time-domain path, determinism."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from controllers.soft import pcc
+from controllers.soft.bellows import pressure_for_length
+from controllers.soft.pose import pose_from_transform
+from controllers.soft.tendons import motor_commands, q_from_motor_commands
+from server.clock import VirtualClock
+from server.config import load_config
+from server.loops.pressure import PressureLoop, pressure_loop_params_from_config
+from server.sim.soft.arm import SimSoftArm, sim_soft_devices
+
+EFFECTS = ("gravity", "tendon_stretch", "tendon_friction", "true_coupling")
+
+
+def config(**effects):
+    cfg = copy.deepcopy(load_config(environ={}))
+    for name in EFFECTS:
+        cfg["soft_sim"]["effects"][name] = effects.get(name, True)
+    return cfg
+
+
+def sample_q(rng, n):
+    """Paper dataset ranges (reference.md): θ 0–30°, α ±180°, L1 25.5–28.3, L2 13.8–24.8 cm."""
+    return np.stack(
+        [
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 6, n),
+            rng.uniform(0.255, 0.283, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 6, n),
+            rng.uniform(0.138, 0.248, n),
+        ],
+        1,
+    )
+
+
+def commands(arm, q):
+    c1, c2 = motor_commands(q, arm.params.arm)
+    segs = arm.params.arm.segments
+    ps = np.stack([pressure_for_length(q[:, 2], segs[0]), pressure_for_length(q[:, 5], segs[1])], 1)
+    return c1, c2, ps
+
+
+def test_with_every_effect_off_the_twin_is_the_pcc_model_of_its_motor_commands():
+    off = {name: False for name in EFFECTS}
+    arm = SimSoftArm(config(**off), seed=0, clock=VirtualClock())
+    q = sample_q(np.random.default_rng(0), 300)
+    c1, c2, ps = commands(arm, q)
+    result = arm.settle_detail(c1, c2, ps, rng=None)
+    q_motor = q_from_motor_commands(c1, c2, arm.params.arm)  # quantised commands, exactly
+    assert np.max(np.abs(result.q_rest - q_motor)) < 1e-15
+    expected = pose_from_transform(pcc.forward(q_motor))
+    assert np.max(np.abs(result.true_pose - expected)) < 1e-13
+
+
+def test_gravity_makes_the_horizontal_arm_droop_downward_only():
+    arm = SimSoftArm(config(tendon_friction=False), seed=0, clock=VirtualClock())
+    q = np.array([[0.0, 0.0, 0.283, 0.0, 0.0, 0.248]])
+    c1, c2, ps = commands(arm, q)
+    pose = arm.settle_detail(c1, c2, ps, rng=None).true_pose[0]
+    assert pose[1] < -0.01  # droops along −y (gravity), metres
+    assert abs(pose[0]) < 1e-12  # symmetric about the vertical plane through the axis
+    flat = SimSoftArm(config(gravity=False, tendon_friction=False), 0, VirtualClock())
+    straight = flat.settle_detail(c1, c2, ps, rng=None).true_pose[0]
+    assert straight[:3] == pytest.approx([0, 0, 0.283 + 0.248], abs=2e-4)
+
+
+def _approach(arm, target_q, offset_q):
+    c1, c2, ps = commands(arm, np.stack([target_q + offset_q, target_q]))
+    return arm.settle_detail(c1, c2, ps, rng=None).true_pose[-1]
+
+
+def test_friction_makes_the_pose_depend_on_the_direction_of_approach():
+    target = np.array([0.5, 0.3, 0.27, -1.0, 0.3, 0.2])
+    offset = np.array([0.0, 0.12, 0.0, 0.0, 0.12, 0.0])
+    on = config()
+    up = _approach(SimSoftArm(on, 0, VirtualClock()), target, -offset)
+    down = _approach(SimSoftArm(on, 0, VirtualClock()), target, offset)
+    gap = np.linalg.norm(up[:3] - down[:3])
+    assert gap > 1e-3  # metres: a dead band of 0.15–0.3 mm at r = 25–30 mm, amplified by length
+    off = config(tendon_friction=False)
+    up = _approach(SimSoftArm(off, 0, VirtualClock()), target, -offset)
+    down = _approach(SimSoftArm(off, 0, VirtualClock()), target, offset)
+    assert np.max(np.abs(up - down)) < 1e-12
+
+
+def test_settle_is_deterministic_for_a_seed_and_noisy_as_configured():
+    q = sample_q(np.random.default_rng(3), 50)
+    runs = []
+    for seed in (7, 7, 8):
+        arm = SimSoftArm(config(), 0, VirtualClock())
+        c1, c2, ps = commands(arm, q)
+        runs.append(arm.settle_detail(c1, c2, ps, rng=np.random.default_rng(seed)))
+    assert np.array_equal(runs[0].measured, runs[1].measured)
+    assert not np.array_equal(runs[0].measured, runs[2].measured)
+    noise = runs[0].measured[:, :3] - runs[0].true_pose[:, :3]
+    sigma = load_config(environ={})["soft_sim"]["camera"]["position_noise_m"]
+    assert np.std(noise) == pytest.approx(sigma, rel=0.25)
+
+
+def test_batched_settle_agrees_with_the_time_domain_twin_at_steady_state():
+    cfg = config()
+    q = np.array([[0.4, 0.35, 0.268, -2.0, 0.4, 0.2], [-1.2, 0.2, 0.262, 0.7, 0.25, 0.17]])
+    clock = VirtualClock()
+    live = SimSoftArm(cfg, seed=1, clock=clock)
+    loop = PressureLoop(
+        live.pneumatics, pressure_loop_params_from_config(cfg["soft_control"]), clock
+    )
+    batch = SimSoftArm(cfg, seed=1, clock=VirtualClock())
+    c1, c2, ps = commands(batch, q)
+    expected = batch.settle_detail(c1, c2, ps, rng=None)
+    for k in range(len(q)):
+        live.motors.move_to(c1[k], c2[k])
+        loop.set_setpoints(ps[k])
+        loop.run_for(6.0)
+        got = pose_from_transform(live.tip_transform())
+        # Same motors, friction state and tendon physics: what is left is the pressure ripple
+        # (±0.1 kPa ≈ ±0.03 mm of natural length through the 4 % the bellows has in the
+        # axial balance) and the bellows' lag: sub-0.1 mm.
+        assert np.linalg.norm(got[:3] - expected.true_pose[k, :3]) < 1e-4
+        assert np.max(np.abs(got[3:] - expected.true_pose[k, 3:])) < 1e-3
+        # Bend and plane per segment: equal up to the capstan dead band of the C2 ropes, which
+        # the time domain evaluates along C1's moving bend and the settle at its final bend.
+        bend = live.rest_shape()[[0, 1, 3, 4]] - expected.q_rest[k, [0, 1, 3, 4]]
+        assert np.abs(bend).max() < 1e-4
+
+
+def test_builder_gives_the_rig_devices_and_a_drawable_backbone():
+    clock = VirtualClock()
+    devices = sim_soft_devices(config(), seed=0, clock=clock)
+    assert devices.mode == "sim" and devices.pneumatics.n_chambers == 2
+    pose = devices.camera.read_pose()
+    assert pose is not None and pose.position.shape == (3,) and pose.euler_zyx.shape == (3,)
+    pts = devices.backbone()
+    assert pts.shape[1] == 3 and np.allclose(pts[0], 0)
+    assert np.allclose(pts[-1], pose.position, atol=5e-3)  # camera noise 0.5 mm per axis
+    c1, c2 = devices.motors.positions()
+    assert c1.dtype == np.int64 and c2.shape == (4,)
+
+
+def test_settle_rejects_bad_commands():
+    arm = SimSoftArm(config(), 0, VirtualClock())
+    with pytest.raises(ValueError, match="shape"):
+        arm.settle(np.zeros((3, 4), int), np.zeros((2, 4), int), np.zeros((3, 2)), None)
+    with pytest.raises(ValueError, match="integers"):
+        arm.settle(np.full((1, 4), 0.5), np.zeros((1, 4)), np.full((1, 2), 1e5), None)
