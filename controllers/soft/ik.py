@@ -18,7 +18,8 @@ Two methods, both batched over targets:
   ``orientation_scale``), so there is no gimbal lock. Weights on the six error components select
   e.g. position-only IK (weights (1, 1, 1, 0, 0, 0)). Targets that do not converge from the first
   start are retried from seeded random starts within the limits; the result reports convergence,
-  residuals and iteration counts per target.
+  residuals and iteration counts per target. Batches are solved together (vectorised); a single
+  target runs the same iteration on Python floats, where numpy's per-call overhead would dominate.
 
 Reachability. Two twist-free PCC segments reach only a 5-dimensional set of tip poses (the tip's
 roll about its own axis follows from the rest, see :mod:`.jacobian`). A full 6-component target
@@ -30,11 +31,13 @@ redundant) and position + tip-axis targets are the natural tasks for arbitrary g
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.soft import pcc
 from controllers.soft.arm import ArmParams, JointLimits
 from controllers.soft.jacobian import damped_pinv, geometric_jacobian_uvl, pose_jacobian
 from controllers.soft.pcc import check_joints, forward, joints_from_uvl, uvl_from_joints
@@ -291,6 +294,225 @@ def _lm(
     return x, pos_ok & rot_ok, iters
 
 
+# ---------------------------------------------------------------------------------------------
+# One target: the same Levenberg–Marquardt iteration as `_lm`, on Python floats. For a single
+# target numpy's per-call overhead (≈1 µs per operation, ~150 operations per evaluation) dominates,
+# so this path is ~10× faster; the tests check that both paths give the same solutions.
+
+# The same Taylor series (and threshold) as controllers.soft.pcc, so both paths agree.
+_DS = tuple(pcc._DS_COEF[: pcc._SERIES_TERMS])
+_DG = tuple(pcc._DG_COEF[: pcc._SERIES_TERMS])
+_SERIES_BELOW_SCALAR = pcc._SERIES_BELOW
+
+
+def _poly(t2: float, c: tuple[float, ...]) -> float:
+    out = 0.0
+    for k in reversed(c):
+        out = out * t2 + k
+    return out
+
+
+def _seg_scalar(u: float, v: float, L: float) -> tuple:
+    """Segment R (row-major 9-tuple), p, and ∂(R, p)/∂u, ∂/∂v, ∂p/∂L (see pcc docstring)."""
+    t2 = u * u + v * v
+    t = math.sqrt(t2)
+    c = math.cos(t)
+    if t == 0.0:
+        S, G = 1.0, 0.5
+    else:
+        h = math.sin(0.5 * t)
+        S, G = math.sin(t) / t, 2.0 * h * h / t2
+    if t < _SERIES_BELOW_SCALAR:
+        Sd, Gd = _poly(t2, _DS), _poly(t2, _DG)
+    else:
+        s = math.sin(t)
+        h = math.sin(0.5 * t)
+        Sd = (t * c - s) / (t2 * t)
+        Gd = (t * s - 4.0 * h * h) / (t2 * t2)
+    uvG = u * v * G
+    R = (1.0 - u * u * G, -uvG, u * S, -uvG, 1.0 - v * v * G, v * S, -u * S, -v * S, c)
+    p = (L * u * G, L * v * G, L * S)
+    dGu, dSu, dGv, dSv = u * Gd, u * Sd, v * Gd, v * Sd
+    a = -v * G - u * v * dGu
+    dRu = (-2.0 * u * G - u * u * dGu, a, S + u * dSu, a, -v * v * dGu, v * dSu,
+           -(S + u * dSu), -v * dSu, -u * S)  # fmt: skip
+    dpu = (L * (G + u * dGu), L * v * dGu, L * dSu)
+    b = -u * G - u * v * dGv
+    dRv = (-u * u * dGv, b, u * dSv, b, -2.0 * v * G - v * v * dGv, S + v * dSv,
+           -u * dSv, -(S + v * dSv), -v * S)  # fmt: skip
+    dpv = (L * u * dGv, L * (G + v * dGv), L * dSv)
+    return R, p, dRu, dpu, dRv, dpv, (u * G, v * G, S)
+
+
+def _mm(A: tuple, B: tuple) -> tuple:
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
+    return (
+        a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+        a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+        a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8,
+    )  # fmt: skip
+
+
+def _mv(A: tuple, x: tuple) -> tuple:
+    return (
+        A[0] * x[0] + A[1] * x[1] + A[2] * x[2],
+        A[3] * x[0] + A[4] * x[1] + A[5] * x[2],
+        A[6] * x[0] + A[7] * x[1] + A[8] * x[2],
+    )
+
+
+def _omega(dR: tuple, R: tuple) -> tuple:
+    """vee of the skew part of dR Rᵀ."""
+    w21 = dR[6] * R[3] + dR[7] * R[4] + dR[8] * R[5]
+    w12 = dR[3] * R[6] + dR[4] * R[7] + dR[5] * R[8]
+    w02 = dR[0] * R[6] + dR[1] * R[7] + dR[2] * R[8]
+    w20 = dR[6] * R[0] + dR[7] * R[1] + dR[8] * R[2]
+    w10 = dR[3] * R[0] + dR[4] * R[1] + dR[5] * R[2]
+    w01 = dR[0] * R[3] + dR[1] * R[4] + dR[2] * R[5]
+    return (0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01))
+
+
+def _geometric_scalar(x: list[float]) -> tuple[tuple, tuple, list[tuple]]:
+    """Tip R, p and the 3n geometric Jacobian columns (6-tuples), as geometric_jacobian_uvl."""
+    n = len(x) // 3
+    segs = [_seg_scalar(x[3 * i], x[3 * i + 1], x[3 * i + 2]) for i in range(n)]
+    # Frames before each segment, and the tip seen from the end of each segment.
+    Rs, ps = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)], [(0.0, 0.0, 0.0)]
+    for Ri, pi, *_ in segs:
+        q = _mv(Rs[-1], pi)
+        ps.append((ps[-1][0] + q[0], ps[-1][1] + q[1], ps[-1][2] + q[2]))
+        Rs.append(_mm(Rs[-1], Ri))
+    tip = [(0.0, 0.0, 0.0)] * (n + 1)
+    for i in range(n - 1, -1, -1):
+        q = _mv(segs[i][0], tip[i + 1])
+        p = segs[i][1]
+        tip[i] = (p[0] + q[0], p[1] + q[1], p[2] + q[2])
+    cols: list[tuple] = []
+    for i, (Ri, _, dRu, dpu, dRv, dpv, dpL) in enumerate(segs):
+        P, s = Rs[i], tip[i + 1]
+        for dR, dp in ((dRu, dpu), (dRv, dpv)):
+            a = _mv(dR, s)
+            cols.append(_mv(P, (a[0] + dp[0], a[1] + dp[1], a[2] + dp[2])) + _mv(P, _omega(dR, Ri)))
+        cols.append((*_mv(P, dpL), 0.0, 0.0, 0.0))
+    return Rs[-1], ps[-1], cols
+
+
+def _rotvec_scalar(Rt: tuple, R: tuple) -> tuple:
+    """Rotation vector of Rt Rᵀ (as _rotation_vector)."""
+    E = _mm(Rt, (R[0], R[3], R[6], R[1], R[4], R[7], R[2], R[5], R[8]))
+    cos = min(1.0, max(-1.0, 0.5 * (E[0] + E[4] + E[8] - 1.0)))
+    angle = math.acos(cos)
+    w = (0.5 * (E[7] - E[5]), 0.5 * (E[2] - E[6]), 0.5 * (E[3] - E[1]))
+    s = math.sin(angle)
+    if s < 1e-6 and angle > 1.0:
+        B = np.array(E).reshape(3, 3) + np.eye(3)
+        col = int(np.argmax(np.linalg.norm(B, axis=0)))
+        axis = B[:, col] / np.linalg.norm(B[:, col])
+        sign = -1.0 if float(axis @ np.array(w)) < 0 else 1.0
+        return tuple(float(a) * sign * angle for a in axis)
+    k = 1.0 if angle < 1e-8 else angle / s
+    return (w[0] * k, w[1] * k, w[2] * k)
+
+
+def _evaluate_scalar(x: list[float], Rt: tuple, pt: tuple, wv: tuple) -> tuple:
+    R, p, cols = _geometric_scalar(x)
+    e = (pt[0] - p[0], pt[1] - p[1], pt[2] - p[2], *_rotvec_scalar(Rt, R))
+    r = [e[k] * wv[k] for k in range(6)]
+    J = [[c[k] * wv[k] for k in range(6)] for c in cols]  # J[j] is column j
+    return r, J, sum(v * v for v in r)
+
+
+def _step_scalar(x: list[float], J: list, r: list, lam: float, lim: tuple) -> list[float]:
+    """As _bounded_step, for one target (the 3n × 3n algebra in numpy, the rest in floats)."""
+    theta_max, lmin, lmax = lim
+    m = len(x)
+    Q = np.zeros((m, m))
+    upper = np.zeros(m, dtype=bool)
+    lower = np.zeros(m, dtype=bool)
+    for i in range(m // 3):
+        u, v = x[3 * i], x[3 * i + 1]
+        t = math.hypot(u, v)
+        c, s = (u / t, v / t) if t > 0 else (1.0, 0.0)
+        a, b = 3 * i, 3 * i + 1
+        Q[a, a], Q[a, b], Q[b, a], Q[b, b], Q[b + 1, b + 1] = c, -s, s, c, 1.0
+        upper[a] = t >= theta_max[i] * (1.0 - 1e-12)
+        upper[b + 1] = x[b + 1] >= lmax[i]
+        lower[b + 1] = x[b + 1] <= lmin[i]
+    Jy = np.array(J).T @ Q  # (6, m)
+    A = Jy.T @ Jy
+    g = Jy.T @ np.array(r)
+    H = A + np.diag(lam * (np.diag(A) + 1e-12))
+    free = np.ones(m, dtype=bool)
+    for _ in range(3):
+        if free.all():
+            dy = np.linalg.solve(H, g)
+        else:
+            dy = np.zeros(m)
+            if free.any():
+                dy[free] = np.linalg.solve(H[np.ix_(free, free)], g[free])
+        blocked = (upper & (dy > 0)) | (lower & (dy < 0))
+        if not blocked.any():
+            break
+        free &= ~blocked
+    return (Q @ dy).tolist()
+
+
+def _project_scalar(x: list[float], lim: tuple) -> list[float]:
+    theta_max, lmin, lmax = lim
+    out = list(x)
+    for i in range(len(x) // 3):
+        u, v = x[3 * i], x[3 * i + 1]
+        t = math.hypot(u, v)
+        if t > theta_max[i]:
+            out[3 * i], out[3 * i + 1] = u * theta_max[i] / t, v * theta_max[i] / t
+        out[3 * i + 2] = min(max(x[3 * i + 2], lmin[i]), lmax[i])
+    return out
+
+
+def _lm_one(
+    x: np.ndarray,
+    T_t: np.ndarray,
+    w: np.ndarray,
+    scale: float,
+    lim: tuple[np.ndarray, np.ndarray, np.ndarray],
+    tol: float,
+    tol_orientation: float,
+    damping: float,
+    max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_lm` for a batch of one, on Python floats (same iteration, same results)."""
+    wv = (*(float(v) for v in w[:3]), *(float(v) * scale for v in w[3:]))
+    use_rot = any(v > 0 for v in w[3:])
+    limf = tuple(tuple(float(v) for v in a) for a in lim)
+    Rt = tuple(float(v) for v in T_t[0, :3, :3].ravel())
+    pt = tuple(float(v) for v in T_t[0, :3, 3])
+    xs = _project_scalar([float(v) for v in x[0]], limf)
+    r, J, cost = _evaluate_scalar(xs, Rt, pt, wv)
+    lam, iters = float(damping), 0
+
+    def ok(r: list[float]) -> bool:
+        pos = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) <= tol
+        rot = math.sqrt(r[3] ** 2 + r[4] ** 2 + r[5] ** 2) <= tol_orientation * scale
+        return pos and (rot or not use_rot)
+
+    for _ in range(max_iter):
+        if ok(r):
+            break
+        iters += 1
+        step = _step_scalar(xs, J, r, lam, limf)
+        x_new = _project_scalar([a + b for a, b in zip(xs, step, strict=True)], limf)
+        r_new, J_new, cost_new = _evaluate_scalar(x_new, Rt, pt, wv)
+        if cost_new < cost:
+            xs, r, J, cost = x_new, r_new, J_new, cost_new
+            lam = max(lam / 3.0, 1e-12)
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    return np.array([xs]), np.array([ok(r)]), np.array([iters])
+
+
 def solve_ik(
     y_target: np.ndarray,
     q0: np.ndarray | None,
@@ -363,36 +585,30 @@ def solve_ik(
         q_start = np.broadcast_to(q0, (*batch, 3 * n)).reshape(N, 3 * n)
     lim = (limits.theta_max, limits.length_min, limits.length_max)
     args = (w, orientation_scale, lim, tol, tol_orientation, damping, max_iter)
-    x, ok, iters = _lm(uvl_from_joints(q_start), T_flat, *args)
+    lm = _lm_one if N == 1 else _lm
+    x, ok, iters = lm(uvl_from_joints(q_start), T_flat, *args)
     starts = np.ones(N, dtype=int)
     rng = np.random.default_rng(seed)
     for _ in range(restarts):
         todo = np.flatnonzero(~ok)
         if todo.size == 0:
             break
-        xr, okr, itr = _lm(
+        xr, okr, itr = (_lm_one if todo.size == 1 else _lm)(
             uvl_from_joints(_random_starts(rng, todo.size, limits)), T_flat[todo], *args
         )
         iters[todo] += itr
         starts[todo] += 1
         # Keep the better of the old and the new solution for targets still failing.
-        T_old, T_new = forward(joints_from_uvl(x[todo])), forward(joints_from_uvl(xr))
-        better = okr | (
-            _cost(T_new, T_flat[todo], w, orientation_scale)
-            < _cost(T_old, T_flat[todo], w, orientation_scale)
-        )
+        _, _, cost_old = _errors(x[todo], T_flat[todo], w, orientation_scale)
+        _, _, cost_new = _errors(xr, T_flat[todo], w, orientation_scale)
+        better = okr | (cost_new < cost_old)
         x[todo[better]] = xr[better]
         ok[todo] = okr
-    q = joints_from_uvl(x)
-    T = forward(q)
-    dp = np.linalg.norm(T_flat[:, :3, 3] - T[:, :3, 3], axis=1)
-    rot = np.linalg.norm(
-        _rotation_vector(T_flat[:, :3, :3] @ np.swapaxes(T[:, :3, :3], -1, -2)), axis=1
-    )
+    dp, rot, cost = _errors(x, T_flat, w, orientation_scale)
     return IKResult(
-        q=q.reshape(*batch, 3 * n),
+        q=joints_from_uvl(x).reshape(*batch, 3 * n),
         converged=ok.reshape(batch),
-        residual=np.sqrt(_cost(T, T_flat, w, orientation_scale)).reshape(batch),
+        residual=np.sqrt(cost).reshape(batch),
         position_error=dp.reshape(batch),
         orientation_error=rot.reshape(batch),
         iterations=iters.reshape(batch),
@@ -400,12 +616,29 @@ def solve_ik(
     )
 
 
-def _cost(T: np.ndarray, T_t: np.ndarray, w: np.ndarray, scale: float) -> np.ndarray:
-    e = np.concatenate(
-        [
-            (T_t[:, :3, 3] - T[:, :3, 3]) * w[:3],
-            _rotation_vector(T_t[:, :3, :3] @ np.swapaxes(T[:, :3, :3], -1, -2)) * w[3:] * scale,
-        ],
-        axis=1,
+def _errors(
+    x: np.ndarray, T_t: np.ndarray, w: np.ndarray, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position error (m), rotation error (rad) and weighted cost of x (N, 3n) in (u, v, L)."""
+    wv = np.concatenate([w[:3], w[3:] * scale])
+    if x.shape[0] == 1:
+        R, p, _ = _geometric_scalar(x[0].tolist())
+        pt = T_t[0, :3, 3].tolist()
+        e = [pt[0] - p[0], pt[1] - p[1], pt[2] - p[2]]
+        e += list(_rotvec_scalar(tuple(T_t[0, :3, :3].ravel().tolist()), R))
+        e = np.array([e])
+    else:
+        T = forward(joints_from_uvl(x))
+        e = np.concatenate(
+            [
+                T_t[:, :3, 3] - T[:, :3, 3],
+                _rotation_vector(T_t[:, :3, :3] @ np.swapaxes(T[:, :3, :3], -1, -2)),
+            ],
+            axis=1,
+        )
+    ew = e * wv
+    return (
+        np.linalg.norm(e[:, :3], axis=1),
+        np.linalg.norm(e[:, 3:], axis=1),
+        np.einsum("ij,ij->i", ew, ew),
     )
-    return np.einsum("ij,ij->i", e, e)

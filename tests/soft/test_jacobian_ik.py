@@ -176,3 +176,37 @@ def test_ik_solves_targets_on_the_joint_limits(arm):
     res = ik.solve_ik(T, np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25]), arm.limits)
     assert res.converged.all()
     assert np.max(np.linalg.norm(pcc.forward(res.q)[:, :3, 3] - T[:, :3, 3], axis=1)) < 1e-6
+
+
+def test_single_target_path_matches_the_batched_solve(arm):
+    # One target per call runs the same iteration on Python floats: same solutions, same counts.
+    rng = np.random.default_rng(17)
+    q = _random_q(rng, 40, arm.limits)
+    T = pcc.forward(q)
+    start = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25])
+    for weights in ((1, 1, 1, 1, 1, 1), (1, 1, 1, 0, 0, 0)):
+        batched = ik.solve_ik(T, start, arm.limits, weights)
+        for i in range(40):
+            one = ik.solve_ik(T[i], start, arm.limits, weights)
+            np.testing.assert_allclose(
+                pcc.uvl_from_joints(one.q), pcc.uvl_from_joints(batched.q[i]), atol=1e-9
+            )
+            assert one.iterations == batched.iterations[i] and one.converged
+
+
+def test_rotation_vectors_match_scipy_including_half_turns():
+    from controllers.soft.ik import _rotation_vector, _rotvec_scalar
+
+    rng = np.random.default_rng(18)
+    rv = Rotation.random(200, random_state=19).as_rotvec()
+    axes = rng.normal(size=(20, 3))
+    rv[:20] = np.pi * axes / np.linalg.norm(axes, axis=1, keepdims=True)  # exactly π
+    R = Rotation.from_rotvec(rv).as_matrix()
+    got = _rotation_vector(R)
+    one = np.array([_rotvec_scalar(tuple(Ri.ravel()), tuple(np.eye(3).ravel())) for Ri in R])
+    for out in (got, one):
+        # At π, +axis and −axis are the same rotation: compare the rotations they make.
+        np.testing.assert_allclose(Rotation.from_rotvec(out).as_matrix(), R, atol=1e-7)
+        np.testing.assert_allclose(
+            np.linalg.norm(out, axis=1), np.linalg.norm(rv, axis=1), atol=1e-7
+        )
