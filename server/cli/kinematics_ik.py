@@ -43,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start", metavar="'α1,θ1,L1;α2,θ2,L2'", help="first start for dls (default: heuristic)"
     )
+    parser.add_argument(
+        "--tol-mm", type=float, help="dls position tolerance, mm (default: ik.tol_position_m)"
+    )
+    parser.add_argument(
+        "--tol-deg", type=float, help="dls orientation tolerance, deg (default: from config)"
+    )
     parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
@@ -65,15 +71,19 @@ def run(args: argparse.Namespace) -> int:
         result["reference"] = joints_doc(q_ref)
     else:
         q0 = None if args.start is None else parse_joints(args.start, arm.n_segments)
+        tol = s.tol_position if args.tol_mm is None else args.tol_mm * MM
+        tol_o = s.tol_orientation if args.tol_deg is None else np.radians(args.tol_deg)
+        if not (tol > 0 and tol_o > 0):
+            raise CommandError("--tol-mm and --tol-deg must be > 0")
         weights = (*s.weights[:3], 0.0, 0.0, 0.0) if position_only else s.weights
         res = ik.solve_ik(
             y,
             q0,
             arm.limits,
             weights=weights,
-            tol=s.tol_position,
+            tol=tol,
             max_iter=s.max_iter,
-            tol_orientation=s.tol_orientation,
+            tol_orientation=tol_o,
             damping=s.damping,
             orientation_scale=s.orientation_scale,
             restarts=s.restarts,

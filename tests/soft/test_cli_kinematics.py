@@ -93,3 +93,14 @@ def test_bench_soft_small_run_prints_figures_and_baselines(capsys):
     assert doc["ik_batched"]["max_position_error_m"] < 1e-6
     for key in ("ik_single", "ik_baseline_scipy", "ik_position_only_batched"):
         assert doc[key]["us_per_target"] > 0
+
+
+def test_ik_full_pose_from_rounded_fk_output_converges_at_a_matching_tolerance(capsys):
+    fk = _json(capsys, ["kinematics", "fk", "--joints", "0.3,0.5,280;-0.4,0.2,200", "--json"])
+    p = fk["pose"]
+    keys = ("x_mm", "y_mm", "z_mm", "yaw_deg", "pitch_deg", "roll_deg")
+    pose = ",".join(f"{p[k]:.4f}" for k in keys)  # as printed: 4 decimals
+    argv = ["kinematics", "ik", "--pose", pose, "--tol-mm", "0.01", "--tol-deg", "0.01", "--json"]
+    doc = _json(capsys, argv)
+    assert doc["converged"] and not doc["position_only"]
+    assert doc["position_error_mm"] < 0.01
