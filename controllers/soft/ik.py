@@ -125,7 +125,7 @@ def _rotation_vector(R: np.ndarray) -> np.ndarray:
     scale = np.where(angle < 1e-8, 1.0, angle / np.where(s > 0, s, 1.0))
     out = w * scale[..., None]
     if np.any(near_pi):
-        # sin(angle) → 0 at π: take the axis from R + I (its columns are 2 cos² · axis).
+        # sin(angle) → 0 at π, where R + I = 2 a aᵀ: take the axis a from its largest column.
         B = R[near_pi] + np.eye(3)
         col = np.argmax(np.linalg.norm(B, axis=-2), axis=-1)
         axis = B[np.arange(B.shape[0]), :, col]
