@@ -12,20 +12,28 @@ at v_des, a pure turn at ω_des). A path starts with a hold of ``hold`` seconds 
 settles there first; the hold is not part of the tracking error).
 
 Standard paths (dimensions from ``magnetic_control.paths``; all inside the region where the whole
-needle fits the dish at any heading, r ≤ R_dish − L/2 − margin):
+needle fits the dish at any heading, r ≤ R_dish − L/2 − margin). We mapped the condition number
+of the nominal rig's α_{B,F} with the table model before choosing these shapes (the paper's
+singularity threshold is 10³): on a coil axis every cardinal heading is exactly singular, and off
+the axes singular headings form curves that move with the position — inside r ≈ 26 mm every turn
+in place of ~90° crosses one. P2–P4 stay below cond 35 throughout; P1's tracking legs below 21,
+with one brief crossing during its turn; P5 meets singular poses as in the paper:
 
-- **P1** constant orientation, straight lines: along the 45° diagonal from (−a, −a) to (a, a)
-  heading 45° (the needle moves along its axis), a turn in place to 135°, then back along the same
-  diagonal to (−a, −a) heading 135° (moving sideways).
+- **P1** constant orientation, straight lines on the 45° diagonal (s = distance along it):
+  heading 45° from s = −a to +a (the needle moves along its axis), back to s = ``p1_turn`` at 45°,
+  a turn in place to 135° there (the one singular crossing, max cond ≈ 4500 at s = 10 mm), then
+  heading 135° (moving sideways) to +a and across to −a.
 - **P2** constant orientation circle near the coils: radius ``p2_radius`` about the centre, heading
-  fixed at 45°, one turn counter-clockwise from (r, 0), as a 72-gon.
+  fixed at 45°, one turn counter-clockwise from (r, 0), as a 72-gon (at r = 22 mm a constant 45°
+  heading stays at cond ≤ 35; at 24 mm and beyond it meets singular poses).
 - **P3** pure rotation near each coil: at (d, 0), (0, d), (−d, 0), (0, −d) in turn the heading
-  sweeps ±``p3_sweep_deg`` about the direction perpendicular to that coil's axis (never along it:
-  singular) and returns; between sites the needle moves at that perpendicular heading.
+  sweeps 45° → 45° + s → 45° − s → 45° with s = ``p3_sweep_deg`` (on a coil's axis the cardinal
+  headings are singular, so the sweep stays inside the quadrant); between sites the needle moves
+  at 45°.
 - **P4** rotated squares about the centre, three sizes: squares with vertices on the axes at radii
-  ``p4_radii`` (rotated 45° to the coil axes), each run counter-clockwise with the heading along
-  the edge (diagonal headings, away from the coil axes), turning in place at the corners; the next
-  square starts after a radial move along +x.
+  ``p4_radii`` (rotated 45° to the coil axes), each run counter-clockwise at a constant 45° heading
+  (turning at a vertex on an axis would pass a singular cardinal heading), the next square reached
+  by a radial move along +x.
 - **P5** circles about the centre, three diameters ``p5_diameters``, heading along the tangent:
   it passes the singular poses (on a coil axis, pointing along the other pair) the paper notes.
 """
@@ -168,10 +176,10 @@ def standard_waypoints(name: str, geometry: Mapping[str, Any]) -> np.ndarray:
     """Waypoints (m+1, 3) of P1–P5 (module docstring) from the ``paths`` config table."""
     deg = np.pi / 180
     if name == "P1":
-        a = float(geometry["p1_half_diagonal"]) / np.sqrt(2)
-        return np.array(
-            [[-a, -a, 45 * deg], [a, a, 45 * deg], [a, a, 135 * deg], [-a, -a, 135 * deg]]
-        )
+        a, turn = float(geometry["p1_half_length"]), float(geometry["p1_turn"])
+        u = np.array([1.0, 1.0]) / np.sqrt(2)
+        pts = [(-a, 45), (a, 45), (turn, 45), (turn, 135), (a, 135), (-a, 135)]
+        return np.array([[*(s_ * u), h * deg] for s_, h in pts])
     if name == "P2":
         r = float(geometry["p2_radius"])
         c = _circle(r, 0.0, 1.0, 72)
@@ -182,22 +190,16 @@ def standard_waypoints(name: str, geometry: Mapping[str, Any]) -> np.ndarray:
         pts = []
         for k in range(4):
             phi = k * np.pi / 2  # site on the axis of coil k (+x, +y, −x, −y)
-            perp = phi + np.pi / 2
             x, y = d * np.cos(phi), d * np.sin(phi)
-            pts += [[x, y, perp], [x, y, perp + sweep], [x, y, perp - sweep], [x, y, perp]]
+            base = 45 * deg
+            pts += [[x, y, base], [x, y, base + sweep], [x, y, base - sweep], [x, y, base]]
         return np.array(pts)
     if name == "P4":
         pts = []
-        head = (
-            135 * deg
-        )  # edge (r, 0) → (0, r); the heading keeps turning (unwrapped) across squares
         for r in geometry["p4_radii"]:
             r = float(r)
-            corners = [(r, 0.0), (0.0, r), (-r, 0.0), (0.0, -r), (r, 0.0)]
-            for k in range(4):
-                (x0, y0), (x1, y1) = corners[k], corners[k + 1]
-                pts += [[x0, y0, head], [x1, y1, head]]
-                head += 90 * deg
+            for x, y in [(r, 0.0), (0.0, r), (-r, 0.0), (0.0, -r), (r, 0.0)]:
+                pts.append([x, y, 45 * deg])
         return np.array(pts)
     if name == "P5":
         pts = []
