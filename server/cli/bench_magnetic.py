@@ -1,0 +1,132 @@
+"""``softmag bench magnetic``: per-call cost of the magnetic models, beside the paper's figures.
+
+Measured: the 4 × 4 actuation matrix α_{B,F} with 6 voxels per call from the FEA table and from the
+dipole (the control loop's evaluator, and the generic path as the in-run baseline), the exact
+model's field and gradient at 12 points (what the simulated rig evaluates per physics sub-step),
+and the time to build the 0.5 mm table of the dish for four coils from the exact model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import timeit
+from collections.abc import Callable
+
+import numpy as np
+
+from controllers.magnetic.actuation import ActuationEvaluator, actuation_matrix
+from controllers.magnetic.dipole import DipoleModel
+from server.cli import CommandError, emit
+from server.config import ConfigError, load_config
+from server.magnetic_models import build_table, exact_model, nominal_coils
+
+COMMAND = ("bench", "magnetic")
+HELP = "time the actuation matrix (table, dipole), the exact model and the table build"
+
+PAPER_MS = {"fea": 1.44, "dipole": 0.37}  # paper Fig. 8: model time per loop
+GOAL_US = 20.0
+
+
+def _per_call(fn: Callable[[], object], repeat: int, number: int) -> tuple[float, float]:
+    """(best, median) seconds per call over ``repeat`` runs of ``number`` calls."""
+    fn()  # warm up
+    runs = np.array(timeit.repeat(fn, number=number, repeat=repeat)) / number
+    return float(runs.min()), float(np.median(runs))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (CI smoke run)")
+    parser.add_argument("--skip-build", action="store_true", help="do not time the table build")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    mag = config["magnetic"]
+    agent = mag["agent"]
+    moment, length, voxels = float(agent["moment"]), float(agent["length"]), int(agent["voxels"])
+    repeat, number = (3, 200) if args.quick else (7, 2000)
+    rng = np.random.default_rng(0)
+    poses = [(rng.uniform(-0.03, 0.03, 2), float(rng.uniform(-np.pi, np.pi))) for _ in range(16)]
+
+    results: dict[str, dict] = {}
+    build_seconds = None
+    if args.skip_build:
+        from server.magnetic_models import fea_model
+
+        table = fea_model(config, progress=False)
+    else:
+        start = time.perf_counter()
+        table, _ = build_table(config)
+        build_seconds = time.perf_counter() - start
+    dipole = DipoleModel.ideal(nominal_coils(config))
+    exact = exact_model(config)
+
+    for key, model in (("fea", table), ("dipole", dipole)):
+        evaluate = ActuationEvaluator(model, moment, length, voxels)
+        state = {"i": 0}
+
+        def fast(evaluate: ActuationEvaluator = evaluate, state: dict = state) -> np.ndarray:
+            p, h = poses[state["i"] & 15]
+            state["i"] += 1
+            return evaluate(p, h)
+
+        best, median = _per_call(fast, repeat, number)
+
+        def generic_path(model: object = model) -> np.ndarray:
+            p, h = poses[5]
+            return actuation_matrix(model, p[None, :], np.array([h]), moment, length, voxels)
+
+        g_best, _ = _per_call(generic_path, repeat, number // 4)
+        results[key] = {
+            "alpha_us": best * 1e6,
+            "alpha_median_us": median * 1e6,
+            "generic_path_us": g_best * 1e6,
+            "goal_us": GOAL_US,
+            "paper_ms": PAPER_MS[key],
+            "speedup_vs_paper": PAPER_MS[key] * 1e-3 / best,
+        }
+    pts12 = rng.uniform(-0.035, 0.035, (12, 2))
+    e_best, e_median = _per_call(lambda: exact.field_and_gradient(pts12), repeat, number // 10)
+    a_best, _ = _per_call(
+        lambda: actuation_matrix(exact, poses[0][0], poses[0][1], moment, length, voxels),
+        repeat,
+        number // 10,
+    )
+    results["exact"] = {
+        "field_and_gradient_12pts_us": e_best * 1e6,
+        "field_and_gradient_12pts_median_us": e_median * 1e6,
+        "goal_us": 200.0,
+        "alpha_us": a_best * 1e6,
+        "radial_nodes": exact.n_radial,
+    }
+    results["table_build"] = {
+        "seconds": build_seconds,
+        "goal_seconds": 60.0,
+        "nodes": len(table.x) * len(table.y),
+        "pitch_mm": table.pitch * 1e3,
+        "coils": table.n_coils,
+    }
+    f, d, e = results["fea"], results["dipole"], results["exact"]
+    lines = [
+        "α_{B,F} 4×4, 6 voxels, per call (best of runs; goal ≤ 20 µs):",
+        f"  FEA table : {f['alpha_us']:7.1f} µs (median {f['alpha_median_us']:.1f}; generic path "
+        f"{f['generic_path_us']:.1f} µs)   paper 1.44 ms → {f['speedup_vs_paper']:.0f}× faster",
+        f"  dipole    : {d['alpha_us']:7.1f} µs (median {d['alpha_median_us']:.1f}; generic path "
+        f"{d['generic_path_us']:.1f} µs)   paper 0.37 ms → {d['speedup_vs_paper']:.0f}× faster",
+        f"exact model, field+gradient at 12 points × {exact.n_coils} coils: "
+        f"{e['field_and_gradient_12pts_us']:.0f} µs (goal < 200 µs); α from exact "
+        f"{e['alpha_us']:.0f} µs",
+    ]
+    if build_seconds is not None:
+        lines.append(
+            f"table build ({len(table.x)}×{len(table.y)} at {table.pitch * 1e3:g} mm, "
+            f"{table.n_coils} coils): {build_seconds:.1f} s (goal < 60 s)"
+        )
+    emit(results, as_json=args.json, text="\n".join(lines))
+    return 0
