@@ -75,10 +75,13 @@ class MotorBank:
         target (v² = 2 a |e|), within ±max_speed, never passing the target."""
         vmax, amax = self.limits.max_speed, self.limits.max_accel
         error = self.target - self.position
-        v_stop = np.sign(error) * np.minimum(vmax, np.sqrt(2 * amax * np.abs(error)))
+        # Speed from which the axis can still stop at the target, judged on the error left after
+        # this step's travel (judging on the error now would start braking one step late).
+        ahead = np.maximum(np.abs(error) - np.abs(self.velocity) * dt, 0.0)
+        v_stop = np.sign(error) * np.minimum(vmax, np.sqrt(2 * amax * ahead))
         dv = np.clip(v_stop - self.velocity, -amax * dt, amax * dt)
         v = self.velocity + dv
-        move = v * dt
+        move = 0.5 * (self.velocity + v) * dt  # exact for constant acceleration over the step
         arrive = (np.abs(move) >= np.abs(error)) | (np.abs(error) < 1e-9)
         # Never step past the target, and never move away from it (monotone moves).
         move = np.where(

@@ -401,6 +401,7 @@ class SimSoftArm:
         self._rod_cache: tuple[bytes, RodSolution] | None = None
         self._sensor = PressureSensor(p.sensor, 2, np.random.default_rng(sensor_seq))
         self._sensor.observe(self._t, self._pressure)
+        self.sensor = self._sensor  # public for fault drills (``sensor.fault = "nan"``)
         self.pneumatics = SimPneumatics(2, self.advance, self._sensor, self.lock)
         self.motors = SimTendonMotors(self._c1, self._c2, self.advance, self.lock)
         self.camera = SimPoseCamera(

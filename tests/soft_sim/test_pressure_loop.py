@@ -1,0 +1,106 @@
+"""The 100 Hz pressure loop on the twin's chambers: settling band and time, limits, safe states."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from server.clock import VirtualClock
+from server.config import load_config
+from server.loops.pressure import PressureLoop, pressure_loop_params_from_config
+from server.sim.soft.arm import SimSoftArm
+
+
+def rig(**pressure_overrides):
+    cfg = copy.deepcopy(load_config(environ={}))
+    cfg["soft_control"]["pressure"].update(pressure_overrides)
+    clock = VirtualClock()
+    arm = SimSoftArm(cfg, seed=2, clock=clock)
+    loop = PressureLoop(
+        arm.pneumatics, pressure_loop_params_from_config(cfg["soft_control"]), clock
+    )
+    return cfg, clock, arm, loop
+
+
+def test_loop_holds_setpoints_within_250_pa_from_3_s_after_a_step_from_rest():
+    # Stated performance: from atmosphere to (98.0, 99.5) kPa, both chambers within ±0.25 kPa of
+    # their set-points from 3 s on (the vent empties C1's ≈ 1.2 L at ≈ 5 kPa/s); the steady ripple
+    # is what the batched settle models as [settle] pressure_sigma_pa (to a factor 2).
+    cfg, clock, arm, loop = rig()
+    setpoint = np.array([98000.0, 99500.0])
+    loop.set_setpoints(setpoint)
+    errors = []
+    for _ in range(800):  # 8 s at 100 Hz
+        loop.cycle()
+        clock.advance(0.01)
+        errors.append(arm.chamber_pressures() - setpoint)
+    errors = np.array(errors)
+    assert np.all(np.abs(errors[300:]) < 250.0)
+    sigma = cfg["soft_sim"]["settle"]["pressure_sigma_pa"]
+    ripple = errors[400:].std(axis=0)  # depends on chamber and set-point: ≈ 10–45 Pa
+    rms = np.sqrt(np.mean(ripple**2))
+    assert sigma / 2 < rms < 2 * sigma and np.all(ripple < 2 * sigma)
+    assert loop.status().fault is None
+
+
+def test_loop_raises_pressure_with_the_pump_and_settles():
+    _, _, arm, loop = rig()
+    loop.set_setpoints(np.array([103000.0, 102500.0]))
+    loop.run_for(4.0)
+    assert loop.status().pump.max() > 0  # the inflation side did the work
+    loop.run_for(4.0)
+    assert np.all(np.abs(arm.chamber_pressures() - [103000.0, 102500.0]) < 250.0)
+
+
+def test_setpoints_outside_the_configured_limits_are_refused():
+    cfg, _, _, loop = rig()
+    hi = cfg["soft_control"]["pressure"]["setpoint_max_pa"]
+    with pytest.raises(ValueError, match="kPa"):
+        loop.set_setpoints(np.array([hi + 1.0, 100000.0]))
+    with pytest.raises(ValueError, match="kPa"):
+        loop.set_setpoints(np.array([100000.0, 90000.0]))
+    with pytest.raises(ValueError, match="shape"):
+        loop.set_setpoints(np.array([100000.0]))
+    loop.set_setpoints(np.array([np.nan, 100000.0]))  # NaN = idle chamber
+
+
+def test_a_reading_at_the_sensor_range_limit_vents_and_latches():
+    # A sensor whose range ends at 101 kPa reads the 101.3 kPa atmosphere as 101 kPa (clamped):
+    # the loop cannot know the pressure, so it stops the pumps and vents until cleared.
+    _, clock, arm, loop = rig(sensor_range_pa=[30000.0, 101000.0], setpoint_max_pa=100000.0)
+    arm.sensor.params = type(arm.sensor.params)(arm.sensor.params.noise, 100.0, (30000.0, 101000.0))
+    arm.sensor.observe(clock.now() + 1.0, arm.chamber_pressures())  # fresh sample, new range
+    assert arm.pneumatics.range_flags().all()
+    loop.set_setpoints(np.array([99000.0, 99000.0]))
+    status = loop.cycle()
+    assert status.fault == "range"
+    assert np.all(arm.pneumatics.pump == 0) and np.all(arm.pneumatics.vent)
+    loop.run_for(1.0)
+    assert loop.status().fault == "range"  # latched, even once the reading is back in range
+    assert np.all(arm.pneumatics.vent)
+
+
+def test_nan_reading_goes_to_the_hold_safe_state_when_configured():
+    _, clock, arm, loop = rig(safe_state="hold")
+    loop.set_setpoints(np.array([99000.0, 99000.0]))
+    loop.run_for(0.5)
+    arm.sensor.fault = "nan"
+    status = loop.cycle()
+    assert status.fault == "nan"
+    assert np.all(arm.pneumatics.pump == 0) and not np.any(arm.pneumatics.vent)
+    arm.sensor.fault = None
+    loop.clear_fault()
+    clock.advance(0.01)
+    assert loop.cycle().fault is None
+
+
+def test_a_frozen_sensor_is_detected_as_stale():
+    cfg, clock, arm, loop = rig()
+    loop.set_setpoints(np.array([99000.0, 99000.0]))
+    loop.run_for(0.3)
+    arm.sensor.fault = "frozen"
+    faults = []
+    for _ in range(cfg["soft_control"]["pressure"]["stale_cycles"] + 1):
+        clock.advance(0.01)
+        faults.append(loop.cycle().fault)
+    assert faults[-1] == "stale" and faults[0] is None
