@@ -1,0 +1,87 @@
+"""The magnetic commands end to end on a small configuration (fast), JSON output checked."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from server.cli import main
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fieldmap")
+    table = folder / "table.npz"
+    config = folder / "small.toml"
+    config.write_text(
+        f'[magnetic.table]\npitch = 0.002\nhalf_width = 0.048\npath = "{table}"\n'
+        "[magnetic.singularity]\npitch = 0.01\nheading_step_deg = 45.0\n"
+        "[magnetic.compare]\npitch = 0.01\n"
+    )
+    return folder, config, table
+
+
+def run_json(capsys, *argv: str) -> dict:
+    assert main([*argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_build_eval_compare_fit_singularity(capsys, small):
+    folder, config, table = small
+    built = run_json(capsys, "fieldmap", "build", "--config", str(config), "--no-progress")
+    assert built["grid"] == [49, 49] and table.exists()
+    out = run_json(
+        capsys,
+        "fieldmap",
+        "eval",
+        "--model",
+        "fea",
+        "--points",
+        "0,0;10,5",
+        "--config",
+        str(config),
+    )
+    bx = out["points"][0]["coils"][0]["b_t_per_a"][0]
+    assert bx == pytest.approx(0.778e-3, rel=0.01)  # +x coil at the centre
+    cmp = run_json(
+        capsys, "fieldmap", "compare", "--model", "dipole:ideal", "--reference", "exact",
+        "--config", str(config), "--out", str(folder / "cmp"),
+    )  # fmt: skip
+    assert 5 < cmp["all"]["magnitude_pct"]["mean"] < 25 and len(cmp["images"]) == 4
+    survey = folder / "survey.csv"
+    fit = run_json(
+        capsys, "fieldmap", "fit", "--config", str(config), "--write-survey", str(survey)
+    )
+    assert (
+        fit["against_exact"]["dipole:fitted"]["magnitude_pct"]["mean"]
+        < fit["against_exact"]["dipole:ideal"]["magnitude_pct"]["mean"]
+    )
+    vs_file = run_json(
+        capsys, "fieldmap", "compare", "--model", "exact", "--reference", str(survey),
+        "--config", str(config), "--out", str(folder / "cmp2"),
+    )  # fmt: skip
+    assert vs_file["all"]["magnitude_pct"]["max"] < 1e-3  # the survey is of the exact model
+    sing = run_json(
+        capsys, "singularity", "--model", "fea", "--config", str(config), "--no-progress",
+        "--out", str(folder / "sing"),
+    )  # fmt: skip
+    assert sing["headings"] == 4 and 0 < sing["singular_fraction"] < 1
+    assert (folder / "sing" / "singularity.png").exists()
+
+
+def test_bench_quick_prints_every_figure(capsys, small):
+    _, config, _ = small
+    result = run_json(
+        capsys, "bench", "magnetic", "--quick", "--skip-build", "--config", str(config)
+    )
+    for key in ("fea", "dipole"):
+        assert result[key]["alpha_us"] > 0 and result[key]["paper_ms"] > 0
+    assert result["exact"]["field_and_gradient_12pts_us"] > 0
+
+
+def test_user_errors_exit_2_with_one_line(capsys):
+    assert main(["fieldmap", "eval", "--model", "magic", "--points", "0,0"]) == 2
+    assert "unknown field model" in capsys.readouterr().err
+    assert main(["fieldmap", "eval", "--points", "0"]) == 2
+    assert main(["fieldmap", "build", "--from-comsol", "/nonexistent.csv", "--out", "x.npz"]) == 2
