@@ -150,3 +150,39 @@ def test_settle_rejects_bad_commands():
         arm.settle(np.zeros((3, 4), int), np.zeros((2, 4), int), np.zeros((3, 2)), None)
     with pytest.raises(ValueError, match="integers"):
         arm.settle(np.full((1, 4), 0.5), np.zeros((1, 4)), np.full((1, 2), 1e5), None)
+
+
+def test_true_coupling_lengthens_c2_by_the_rope_path_difference_through_c1():
+    # Only the coupling effect: a C2 rope's length in C2 differs from the controller's by
+    # (k − k_true)·Δl1j + k_true·c·θ1; its mean over the four ropes (the cosines cancel) is
+    # (k − k_true)(L1 − L1_zero) + k_true c θ1 — the C2 arc-length change.
+    cfg = config(gravity=False, tendon_stretch=False, tendon_friction=False)
+    arm = SimSoftArm(cfg, 0, VirtualClock())
+    q = np.array([[0.7, 0.4, 0.262, -0.3, 0.2, 0.2]])
+    c1, c2, ps = commands(arm, q)
+    got = arm.settle_detail(c1, c2, ps, rng=None).q_rest[0]
+    ctrl = q_from_motor_commands(c1, c2, arm.params.arm)[0]
+    k = cfg["soft"]["c2"]["motor"]["decoupling_k"]
+    k_true = cfg["soft_sim"]["c2"]["tendon"]["coupling_k"]
+    c = cfg["soft_sim"]["c2"]["tendon"]["bore_clearance_m"]
+    zero1 = cfg["soft"]["c1"]["motor"]["zero_length_m"]
+    expected = (k - k_true) * (ctrl[2] - zero1) + k_true * c * ctrl[1]
+    assert got[5] - ctrl[5] == pytest.approx(expected, rel=1e-9)
+    assert np.allclose(got[:3], ctrl[:3], atol=1e-15)  # C1 is untouched
+
+
+def test_time_domain_twin_is_deterministic_for_a_seed():
+    def run(seed):
+        clock = VirtualClock()
+        arm = SimSoftArm(config(), seed, clock)
+        arm.motors.move_to(np.array([500, -500, 0, 0]), np.array([0, 300, 0, -300]))
+        arm.pneumatics.actuate(np.array([0.5, 0.0]), np.array([False, True]))
+        out = []
+        for _ in range(20):
+            clock.advance(0.05)
+            pose = arm.camera.read_pose()
+            out.append(np.concatenate([arm.pneumatics.read_pressures(), pose.position]))
+        return np.array(out)
+
+    assert np.array_equal(run(5), run(5))
+    assert not np.array_equal(run(5), run(6))

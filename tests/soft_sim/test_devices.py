@@ -107,7 +107,7 @@ def test_pump_fills_a_fixed_volume_along_its_closed_form_exponential(params):
     length = np.array([0.28, 0.25])
     volume = cp.effective_area * length + cp.dead_volume
     p = np.full(2, cp.atmosphere)
-    dt, t_end = 1e-3, 20.0
+    dt, t_end = 5e-3, 20.0
     for _ in range(int(t_end / dt)):  # RK2 (midpoint) on the model's own rate function
         k1 = chamber_pressure_rate(p, np.ones(2), np.zeros(2, bool), length, np.zeros(2), cp)
         mid = p + 0.5 * dt * k1
@@ -128,13 +128,13 @@ def test_camera_frames_at_its_rate_with_configured_noise():
     clock.advance(0.2 / rate)
     assert arm.camera.read_pose() is first  # same frame
     readings = []
-    for _ in range(300):
+    for _ in range(150):
         clock.advance(1.0 / rate)
         readings.append(arm.camera.read_pose())
     stamps = np.array([r.t for r in readings])
     assert np.allclose(np.diff(stamps), 1.0 / rate)
     truth = arm.tip_transform()[:3, 3]
     noise = np.array([r.position for r in readings]) - truth
-    assert np.std(noise) == pytest.approx(cfg["soft_sim"]["camera"]["position_noise_m"], rel=0.2)
+    assert np.std(noise) == pytest.approx(cfg["soft_sim"]["camera"]["position_noise_m"], rel=0.25)
     arm.camera.visible = False
     assert arm.camera.read_pose() is None

@@ -124,7 +124,6 @@ class TwinParams:
     chambers: ChamberParams
     sensor: SensorParams
     camera: CameraParams
-    backbone_samples: int
     settle_pressure_sigma: float
     setpoint_limits: tuple[float, float]
     effects: Mapping[str, bool]
@@ -332,7 +331,6 @@ def twin_params_from_config(config: Mapping[str, Any]) -> TwinParams:
             position_noise=float(_req(cam, "position_noise_m", "camera")),
             angle_noise=float(_req(cam, "angle_noise_rad", "camera")),
         ),
-        backbone_samples=int(_req(cam, "backbone_samples_per_segment", "camera")),
         settle_pressure_sigma=float(_req(sim["settle"], "pressure_sigma_pa", "settle")),
         setpoint_limits=(
             float(_req(ctl, "setpoint_min_pa", "soft_control.pressure")),
@@ -440,8 +438,12 @@ class SimSoftArm:
             tp = p.transmission
             friction = bool(np.any(tp.friction_play > 0))
             while self._t < now - 1e-12:
-                dt = min(p.step, now - self._t)
                 moving = not (self._c1.settled and self._c2.settled)
+                # With motors still, pump off and valve closed only the leak and the bellows'
+                # lag (0.3 s) evolve: a 10× step is then accurate and keeps a long idle gap on a
+                # wall clock from stalling the next call.
+                quiet = not (moving or self.pneumatics.vent.any() or self.pneumatics.pump.any())
+                dt = min(p.step * (10 if quiet else 1), now - self._t)
                 if moving:
                     self._c1.step(dt)
                     self._c2.step(dt)

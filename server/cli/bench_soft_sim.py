@@ -1,0 +1,132 @@
+"""``softmag bench soft-sim``: speed and physics figures of the simulated soft arm.
+
+Figures:
+- Batched settle of a dataset-sized batch (default 9464, the paper's dataset) over the paper's
+  ranges (θ 0–30°, α ±180°, L1 25.5–28.3 cm, L2 13.8–24.8 cm): wall time, rod iterations, and
+  the PCC forward kinematics of the same batch as the baseline (what the twin costs over PCC).
+  Goal: well under a few minutes on 2 cores (target < 30 s).
+- How far the twin departs from PCC on that batch: tip position deviation (mean, median, max).
+- The time-domain twin with the 100 Hz pressure loop: simulated seconds per wall second.
+- The derived bellows mechanics (EI, k_ax, tendon stiffness, masses) from ``soft_sim.toml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from controllers.soft import pcc
+from controllers.soft.bellows import pressure_for_length
+from controllers.soft.pose import pose_from_transform
+from controllers.soft.tendons import motor_commands
+from server.cli import CommandError, emit
+from server.clock import VirtualClock
+from server.config import ConfigError, load_config
+from server.loops.pressure import PressureLoop, pressure_loop_params_from_config
+from server.sim.soft.arm import SimSoftArm
+
+COMMAND = ("bench", "soft-sim")
+HELP = "benchmark the simulated soft arm: batched settle (dataset size), time-domain rate"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--samples", type=int, default=9464, help="batch size of the settle")
+    parser.add_argument("--sim-seconds", type=float, default=5.0, help="time-domain run length")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.samples < 1 or args.sim_seconds <= 0:
+        raise CommandError("--samples must be >= 1 and --sim-seconds > 0")
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    rng = np.random.default_rng(args.seed)
+    n = int(args.samples)
+    q = np.stack(
+        [
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 6, n),
+            rng.uniform(0.255, 0.283, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 6, n),
+            rng.uniform(0.138, 0.248, n),
+        ],
+        1,
+    )
+    arm = SimSoftArm(cfg, args.seed, VirtualClock())
+    segs = arm.params.arm.segments
+    c1, c2 = motor_commands(q, arm.params.arm)
+    ps = np.stack([pressure_for_length(q[:, 3 * i + 2], s) for i, s in enumerate(segs)], 1)
+
+    t0 = time.perf_counter()
+    result = arm.settle_detail(c1, c2, ps, rng)
+    settle_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    y_pcc = pose_from_transform(pcc.forward(q))
+    pcc_s = time.perf_counter() - t0
+    dev = np.linalg.norm(result.true_pose[:, :3] - y_pcc[:, :3], axis=1) * 1e3
+
+    clock = VirtualClock()
+    live = SimSoftArm(cfg, args.seed, clock)
+    loop = PressureLoop(
+        live.pneumatics, pressure_loop_params_from_config(cfg["soft_control"]), clock
+    )
+    loop.set_setpoints(ps[0])
+    live.motors.move_to(c1[0], c2[0])
+    t0 = time.perf_counter()
+    loop.run_for(args.sim_seconds)
+    live.camera.read_pose()
+    td_s = time.perf_counter() - t0
+
+    mech = [
+        {
+            "segment": s.name,
+            "bending_stiffness_nm2": m.bending_stiffness,
+            "plain_tube_bending_stiffness_nm2": m.tube_bending_stiffness,
+            "axial_stiffness_n_per_m": m.axial_stiffness,
+            "tendon_axial_stiffness_n_per_m": m.tendon_axial_stiffness,
+            "tendon_bending_stiffness_nm2": m.tendon_bending_stiffness,
+            "distributed_mass_kg": m.mass,
+        }
+        for s, m in zip(segs, arm.params.mechanics, strict=True)
+    ]
+    out = {
+        "samples": n,
+        "settle_s": settle_s,
+        "settle_us_per_sample": settle_s / n * 1e6,
+        "rod_iterations": result.rod.iterations,
+        "rod_converged": bool(result.rod.converged.all()),
+        "baseline_pcc_forward_s": pcc_s,
+        "deviation_from_pcc_mm": {
+            "mean": float(dev.mean()),
+            "median": float(np.median(dev)),
+            "max": float(dev.max()),
+        },
+        "time_domain_sim_s_per_wall_s": args.sim_seconds / td_s,
+        "effects": dict(arm.params.effects),
+        "mechanics": mech,
+    }
+    lines = [
+        f"settle {n} samples: {settle_s:.2f} s ({out['settle_us_per_sample']:.0f} µs/sample), "
+        f"{result.rod.iterations} rod iterations, converged={out['rod_converged']}",
+        f"baseline PCC forward of the same batch: {pcc_s * 1e3:.1f} ms",
+        f"tip deviation from PCC: mean {dev.mean():.1f} mm, median {np.median(dev):.1f} mm, "
+        f"max {dev.max():.1f} mm (effects: {', '.join(k for k, v in out['effects'].items() if v)})",
+        f"time domain + 100 Hz pressure loop: {out['time_domain_sim_s_per_wall_s']:.1f} "
+        "simulated s per wall s",
+    ]
+    for m in mech:
+        lines.append(
+            f"{m['segment']}: EI {m['bending_stiffness_nm2']:.3f} N·m² (plain tube "
+            f"{m['plain_tube_bending_stiffness_nm2']:.2f}), k_ax {m['axial_stiffness_n_per_m']:.0f}"
+            f" N/m, tendon k {m['tendon_axial_stiffness_n_per_m']:.0f} N/m, K_t "
+            f"{m['tendon_bending_stiffness_nm2']:.2f} N·m², mass {m['distributed_mass_kg']:.3f} kg"
+        )
+    emit(out, as_json=args.json, text="\n".join(lines))
+    return 0
