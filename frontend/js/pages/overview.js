@@ -1,0 +1,109 @@
+// Overview: both rigs' status (mode, loops, faults, run, lease), the station, the event log.
+
+import { clear, fmt, fmtClock, h } from "../ui.js";
+
+function loopTable(loops) {
+  const rows = Object.values(loops).map((l) =>
+    h("tr", {},
+      h("td", {}, l.name),
+      h("td", { class: "n" }, fmt(l.rate_hz, 1)),
+      h("td", { class: "n" }, fmt(l.nominal_period_s * 1e3, 1)),
+      h("td", { class: "n" }, fmt(l.jitter_p50_s * 1e3, 2)),
+      h("td", { class: "n" }, fmt(l.jitter_p99_s * 1e3, 2)),
+      h("td", { class: "n" }, String(l.overruns)),
+      h("td", { class: l.state === "fault" ? "bad-text" : l.state === "held" ? "warn-text" : "ok-text" },
+        l.state, l.fault ? ` — ${l.fault}` : ""),
+    ));
+  return h("div", { style: "overflow-x:auto" }, h("table", {},
+    h("thead", {}, h("tr", {},
+      h("th", {}, "loop"), h("th", { class: "n" }, "rate (Hz)"), h("th", { class: "n" }, "period (ms)"),
+      h("th", { class: "n" }, "p50 jitter (ms)"), h("th", { class: "n" }, "p99 jitter (ms)"),
+      h("th", { class: "n" }, "overruns"), h("th", {}, "state"))),
+    h("tbody", {}, rows)));
+}
+
+function rigPanel(name, title, st, lease) {
+  if (!st) {
+    return h("section", { class: "panel", id: `ov-${name}` }, h("h2", {}, title),
+      h("p", { class: "hint" }, "Not running in this server (mode 'off' in [server.rigs])."));
+  }
+  const faulted = st.faults.length > 0 || Object.values(st.loops).some((l) => l.state === "fault");
+  const state = st.estop_latched ? ["SAFE (e-stop)", "bad-text"] : faulted ? ["FAULT", "bad-text"] : ["ready", "ok-text"];
+  return h("section", { class: "panel", id: `ov-${name}` },
+    h("div", { class: "row" }, h("h2", {}, title), h("span", { class: "spacer" }),
+      h("span", { class: `badge ${st.mode === "hw" ? "warn" : "muted"}` }, st.mode === "hw" ? "hardware" : "simulated twin")),
+    h("dl", { class: "kv" },
+      h("dt", {}, "state"), h("dd", { class: state[1], dataset: { rigState: name } }, state[0]),
+      h("dt", {}, "e-stop"), h("dd", {}, st.estop_latched ? `latched (${st.estop_reason || ""})` : "clear"),
+      h("dt", {}, "active run"), h("dd", {}, st.active_run
+        ? `#${st.active_run.id} ${st.active_run.kind} · ${st.active_run.model || "—"} · ${st.active_run.path || "—"}` : "none"),
+      h("dt", {}, "lease"), h("dd", {}, lease ? `${lease.holder}${lease.connected ? " (connected)" : ""}` : "free"),
+    ),
+    h("h3", { style: "margin-top:10px" }, "Loops"),
+    loopTable(st.loops),
+    st.faults.length
+      ? h("div", {}, h("h3", { style: "margin-top:10px" }, "Faults"),
+        h("div", { class: "log" }, st.faults.slice(-10).map((f) =>
+          h("div", { class: "error" }, h("time", {}, fmtClock(f.t_unix_s)), `${f.loop}: ${f.message}`))))
+      : null,
+  );
+}
+
+export function eventLine(e) {
+  return h("div", { class: e.level || "info" },
+    h("time", {}, fmtClock(e.t_unix_s ?? e.time ?? e.t)), `[${e.source || e.rig || ""}] ${e.message}`);
+}
+
+export function page(app) {
+  let offHealth;
+  let offEvents;
+  let rigsBox;
+  let stationBox;
+  let logBox;
+
+  function render(health) {
+    clear(rigsBox).append(
+      rigPanel("magnetic", "Magnetic rig", health.rigs.magnetic, health.leases.magnetic),
+      rigPanel("soft", "Soft arm", health.rigs.soft, health.leases.soft),
+    );
+    clear(stationBox).append(
+      h("h2", {}, "Station"),
+      h("dl", { class: "kv" },
+        h("dt", {}, "status"), h("dd", { class: health.status === "ok" ? "ok-text" : "bad-text", id: "station-status" }, health.status),
+        h("dt", {}, "your role"), h("dd", {}, health.role),
+        h("dt", {}, "run store"), h("dd", {}, health.store.path, health.store.writer_error ? ` — ${health.store.writer_error}` : ""),
+        h("dt", {}, "3D view (viser)"), h("dd", {}, health.viser.enabled ? `port ${health.viser.port}` : "disabled"),
+        h("dt", {}, "stream rate"), h("dd", {}, `${fmt(health.stream_rate_hz, 0)} Hz`),
+        h("dt", {}, "config hash"), h("dd", {}, health.config_hash.slice(0, 12)),
+      ),
+    );
+  }
+
+  function appendEvents(events) {
+    const atBottom = logBox.scrollHeight - logBox.scrollTop - logBox.clientHeight < 30;
+    for (const e of events) logBox.append(eventLine(e));
+    while (logBox.childElementCount > 500) logBox.firstChild.remove();
+    if (atBottom) logBox.scrollTop = logBox.scrollHeight;
+  }
+
+  return {
+    mount(view) {
+      rigsBox = h("div", { class: "grid cols-2" });
+      stationBox = h("section", { class: "panel" });
+      logBox = h("div", { class: "log", id: "event-log", style: "max-height:360px" });
+      view.append(
+        h("div", { class: "grid" },
+          rigsBox,
+          h("div", { class: "grid cols-2" }, stationBox,
+            h("section", { class: "panel" }, h("h2", {}, "Event log"), logBox))),
+      );
+      appendEvents(app.events.slice(-500));
+      offHealth = app.onHealth(render);
+      offEvents = app.onEvents(appendEvents);
+    },
+    unmount() {
+      offHealth?.();
+      offEvents?.();
+    },
+  };
+}

@@ -1,0 +1,257 @@
+// Runs and comparison: list and filter the recorded runs; open one (trajectory overlay, error
+// over time); pick runs to compare side by side (overlaid trajectories, aligned error curves,
+// RMS/mean table, box plots) and export.
+
+import * as api from "../api.js";
+import { BoxPlot, COLORS, LinePlot } from "../plot.js";
+import { fetchRun, rms } from "../runs_data.js";
+import { clear, download, fmt, fmtTime, h, say, segmented } from "../ui.js";
+
+function hashQuery() {
+  const q = window.location.hash.split("?")[1] || "";
+  return new URLSearchParams(q);
+}
+
+function planeOf(runs) {
+  const hasZ = runs.some((r) => r.axes.includes("z"));
+  const hasXY = runs.every((r) => r.axes.includes("x") && r.axes.includes("y"));
+  return hasZ && !hasXY ? ["x", "z"] : ["x", "y"];
+}
+
+function label(meta) {
+  return `#${meta.id} ${meta.model || meta.kind}${meta.path ? ` · ${meta.path}` : ""}`;
+}
+
+export function page(app) {
+  let listBox;
+  let detailBox;
+  let msg;
+  let filters;
+  const selected = new Set();
+  const plots = [];
+  let runs = [];
+  const onHash = () => showFromHash();
+
+  function destroyPlots() {
+    while (plots.length) plots.pop().destroy();
+  }
+
+  async function refresh() {
+    const q = {};
+    for (const [k, el] of Object.entries(filters)) if (el.value) q[k] = el.value;
+    q.limit = 200;
+    try {
+      runs = await api.get("/runs", { query: q });
+      renderList();
+    } catch (err) {
+      say(msg, err.detail || err.message);
+    }
+  }
+
+  function renderList() {
+    const body = runs.map((r) => {
+      const box = h("input", { type: "checkbox", checked: selected.has(r.id), "aria-label": `select run ${r.id}`,
+        onchange: (e) => {
+          if (e.target.checked) selected.add(r.id);
+          else selected.delete(r.id);
+          compareBtn.disabled = selected.size < 2;
+          tr.classList.toggle("sel", e.target.checked);
+        } });
+      const s = r.summary || {};
+      const rmsMm = s.rms_mm ?? s.rms_error_mm ?? (Number.isFinite(s.rms_m) ? s.rms_m * 1e3 : null);
+      const tr = h("tr", { class: selected.has(r.id) ? "sel" : "", dataset: { run: r.id } },
+        h("td", {}, box),
+        h("td", { class: "n" }, String(r.id)), h("td", {}, r.rig), h("td", {}, r.kind),
+        h("td", {}, r.model || "—"), h("td", {}, r.path || "—"),
+        h("td", { class: r.outcome === "completed" ? "ok-text" : r.outcome === "running" ? "warn-text" : "bad-text" }, r.outcome),
+        h("td", {}, fmtTime(r.started_at)), h("td", { class: "n" }, fmt(r.duration_s, 1)),
+        h("td", { class: "n" }, String(r.n_samples)), h("td", { class: "n" }, fmt(rmsMm, 2)),
+        h("td", {}, h("button", { type: "button", onclick: () => { window.location.hash = `#/runs?open=${r.id}`; } }, "Open")));
+      return tr;
+    });
+    clear(listBox).append(runs.length
+      ? h("table", { id: "runs-table" },
+        h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", { class: "n" }, "#"), h("th", {}, "rig"), h("th", {}, "kind"),
+          h("th", {}, "model"), h("th", {}, "path / shape"), h("th", {}, "outcome"), h("th", {}, "started"),
+          h("th", { class: "n" }, "duration (s)"), h("th", { class: "n" }, "samples"), h("th", { class: "n" }, "RMS (mm)"), h("th", {}, ""))),
+        h("tbody", {}, body))
+      : h("p", { class: "hint" }, "No runs match."));
+    compareBtn.disabled = selected.size < 2;
+  }
+
+  async function exportRun(id, ext) {
+    try {
+      const resp = await api.request("GET", `/runs/${id}/export.${ext}`, { raw: true });
+      download(`run-${id}.${ext}`, await resp.text(), ext === "csv" ? "text/csv" : "application/json");
+    } catch (err) {
+      say(msg, err.detail || err.message);
+    }
+  }
+
+  function trajectoryPlot(canvas, items, plane) {
+    const [a, b] = plane;
+    const plot = new LinePlot(canvas, { xLabel: `${a} (mm)`, yLabel: `${b} (mm)`, equal: true });
+    const series = [];
+    items.forEach((r, i) => {
+      if (i === 0 || items.length === 1) {
+        series.push({ name: "target", color: "#9e9e9e", dash: [5, 4], x: r.target[a] || [], y: r.target[b] || [] });
+      }
+      series.push({ name: items.length > 1 ? label(r.meta) : "measured", color: COLORS[i % COLORS.length],
+        x: r.measured[a] || [], y: r.measured[b] || [] });
+    });
+    plot.setSeries(series);
+    plots.push(plot);
+  }
+
+  async function openRun(id) {
+    destroyPlots();
+    clear(detailBox).append(h("p", { class: "hint" }, `loading run ${id}…`));
+    let r;
+    try {
+      r = await fetchRun(id);
+    } catch (err) {
+      clear(detailBox);
+      say(msg, err.detail || err.message);
+      return;
+    }
+    const m = r.meta;
+    const traj = h("canvas", { class: "plot tall", id: "run-trajectory" });
+    const err = h("canvas", { class: "plot tall", id: "run-error" });
+    const plane = planeOf([r]);
+    clear(detailBox).append(
+      h("section", { class: "panel", id: "run-detail", dataset: { run: id } },
+        h("div", { class: "row" }, h("h2", {}, `Run ${label(m)}`), h("span", { class: "spacer" }),
+          h("button", { type: "button", onclick: () => exportRun(id, "csv") }, "Export CSV"),
+          h("button", { type: "button", onclick: () => exportRun(id, "json") }, "Export JSON"),
+          h("button", { type: "button", onclick: () => { window.location.hash = "#/runs"; } }, "Close")),
+        h("dl", { class: "kv" },
+          h("dt", {}, "rig / kind"), h("dd", {}, `${m.rig} / ${m.kind}`),
+          h("dt", {}, "outcome"), h("dd", {}, m.outcome),
+          h("dt", {}, "started"), h("dd", {}, fmtTime(m.started_at)),
+          h("dt", {}, "duration"), h("dd", {}, `${fmt(m.duration_s, 2)} s, ${m.n_samples} samples`),
+          h("dt", {}, "RMS error"), h("dd", { id: "run-rms" }, `${fmt(rms(r.error_mm), 3)} mm`),
+          h("dt", {}, "config / seed"), h("dd", {}, `${m.config_hash.slice(0, 12)} / ${m.seed ?? "—"}`),
+          h("dt", {}, "parameters"), h("dd", { style: "white-space:pre-wrap" }, JSON.stringify(m.params).slice(0, 400)),
+        ),
+        h("div", { class: "grid cols-2", style: "margin-top:10px" },
+          h("div", {}, h("h3", {}, `Trajectory (${plane.join("–")} plane)`), traj),
+          h("div", {}, h("h3", {}, "Position error over time"), err)),
+      ),
+    );
+    trajectoryPlot(traj, [r], plane);
+    const ep = new LinePlot(err, { xLabel: "time (s)", yLabel: "error (mm)", yMin0: true });
+    ep.setSeries([{ name: "position error", color: COLORS[0], x: r.t, y: r.error_mm }]);
+    plots.push(ep);
+  }
+
+  async function compare(ids) {
+    destroyPlots();
+    clear(detailBox).append(h("p", { class: "hint" }, `comparing runs ${ids.join(", ")}…`));
+    let out;
+    let items;
+    try {
+      out = await api.post("/runs/compare", { run_ids: ids, points: 500 });
+      items = await Promise.all(ids.map(fetchRun));
+    } catch (err) {
+      clear(detailBox);
+      say(msg, err.detail || err.message);
+      return;
+    }
+    const byId = new Map(items.map((r) => [r.meta.id, r]));
+    const plane = planeOf(items);
+    const traj = h("canvas", { class: "plot tall", id: "cmp-trajectory" });
+    const curves = h("canvas", { class: "plot tall", id: "cmp-error" });
+    const boxes = h("canvas", { class: "plot tall", id: "cmp-box" });
+    const rows = out.runs.map((row, i) =>
+      h("tr", {},
+        h("td", {}, h("span", { class: "legend-dot", style: `background:${COLORS[i % COLORS.length]}` }), label(row)),
+        h("td", {}, row.outcome), h("td", { class: "n" }, String(row.n_samples)), h("td", { class: "n" }, fmt(row.duration_s, 1)),
+        h("td", { class: "n" }, fmt(row.rms_mm, 3)), h("td", { class: "n" }, fmt(row.mean_mm, 3)),
+        h("td", { class: "n" }, fmt(row.std_mm, 3)), h("td", { class: "n" }, fmt(row.max_mm, 3)),
+        h("td", { class: "n" }, fmt(row.rms_heading_deg, 2)),
+        h("td", { class: "n" }, row.id === out.reference_id ? "reference" : fmt(out.reduction_pct[String(row.id)], 1))));
+    const exportCsv = () => {
+      const head = "id,rig,model,path,outcome,n_samples,duration_s,rms_mm,mean_mm,std_mm,max_mm,rms_heading_deg,reduction_pct";
+      const lines = out.runs.map((r) => [r.id, r.rig, r.model, r.path, r.outcome, r.n_samples, r.duration_s, r.rms_mm,
+        r.mean_mm, r.std_mm, r.max_mm, r.rms_heading_deg, out.reduction_pct[String(r.id)]].map((v) => v ?? "").join(","));
+      download(`compare-${ids.join("-")}.csv`, [head, ...lines].join("\n") + "\n", "text/csv");
+    };
+    clear(detailBox).append(
+      h("section", { class: "panel", id: "compare", dataset: { runs: ids.join(",") } },
+        h("div", { class: "row" }, h("h2", {}, `Comparison of runs ${ids.join(", ")}`), h("span", { class: "spacer" }),
+          h("button", { type: "button", onclick: exportCsv }, "Export table (CSV)"),
+          h("button", { type: "button", onclick: () => download(`compare-${ids.join("-")}.json`, JSON.stringify(out, null, 1)) },
+            "Export all (JSON)"),
+          h("button", { type: "button", onclick: () => { window.location.hash = "#/runs"; } }, "Close")),
+        h("table", { id: "compare-table" },
+          h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "outcome"), h("th", { class: "n" }, "samples"),
+            h("th", { class: "n" }, "duration (s)"), h("th", { class: "n" }, "RMS (mm)"), h("th", { class: "n" }, "mean (mm)"),
+            h("th", { class: "n" }, "std (mm)"), h("th", { class: "n" }, "max (mm)"), h("th", { class: "n" }, "RMS heading (deg)"),
+            h("th", { class: "n" }, "reduction vs ref (%)"))),
+          h("tbody", {}, rows)),
+        h("div", { class: "grid cols-3", style: "margin-top:10px" },
+          h("div", {}, h("h3", {}, `Overlaid trajectories (${plane.join("–")} plane)`), traj),
+          h("div", {}, h("h3", {}, "Aligned position error"), curves),
+          h("div", {}, h("h3", {}, "Error distribution"), boxes)),
+      ),
+    );
+    trajectoryPlot(traj, ids.map((id) => byId.get(id)), plane);
+    const cp = new LinePlot(curves, { xLabel: "time since start (s)", yLabel: "error (mm)", yMin0: true });
+    cp.setSeries(out.runs.map((row, i) => ({ name: label(row), color: COLORS[i % COLORS.length],
+      x: out.aligned.t_s, y: out.aligned.error_mm[String(row.id)] })));
+    plots.push(cp);
+    const bp = new BoxPlot(boxes, { yLabel: "error (mm)" });
+    bp.setGroups(ids.map((id, i) => ({ name: `#${id}`, color: COLORS[i % COLORS.length], values: byId.get(id).error_mm })));
+    plots.push(bp);
+  }
+
+  function showFromHash() {
+    if (!window.location.hash.startsWith("#/runs")) return;
+    const q = hashQuery();
+    say(msg, "");
+    if (q.get("open")) openRun(Number(q.get("open")));
+    else if (q.get("compare")) {
+      const ids = q.get("compare").split(",").map(Number).filter((x) => Number.isInteger(x) && x > 0);
+      for (const id of ids) selected.add(id);
+      compare(ids);
+    } else {
+      destroyPlots();
+      clear(detailBox);
+    }
+  }
+
+  let compareBtn;
+  return {
+    async mount(view) {
+      msg = h("div", { class: "msg", id: "runs-msg" });
+      listBox = h("div", { class: "scroll", style: "max-height:320px" });
+      detailBox = h("div");
+      filters = {
+        rig: h("select", { "aria-label": "rig" }, ["", "magnetic", "soft"].map((v) => h("option", { value: v }, v || "any rig"))),
+        model: h("input", { type: "text", placeholder: "model", size: 10, "aria-label": "model" }),
+        path: h("input", { type: "text", placeholder: "path / shape", size: 10, "aria-label": "path" }),
+        kind: h("input", { type: "text", placeholder: "kind", size: 10, "aria-label": "kind" }),
+        outcome: h("select", { "aria-label": "outcome" },
+          ["", "completed", "stopped", "estop", "fault", "interrupted", "running"].map((v) => h("option", { value: v }, v || "any outcome"))),
+      };
+      for (const el of Object.values(filters)) el.addEventListener("change", refresh);
+      compareBtn = h("button", { type: "button", class: "primary", id: "compare-btn", disabled: true,
+        onclick: () => { window.location.hash = `#/runs?compare=${[...selected].sort((a, b) => a - b).join(",")}`; } },
+      "Compare selected");
+      view.append(h("div", { class: "grid" },
+        h("section", { class: "panel" },
+          h("div", { class: "row" }, h("h2", {}, "Recorded runs"), h("span", { class: "spacer" }),
+            ...Object.values(filters), h("button", { type: "button", onclick: refresh }, "Refresh"), compareBtn,
+            h("button", { type: "button", onclick: () => { selected.clear(); renderList(); } }, "Clear selection")),
+          listBox, msg),
+        detailBox));
+      window.addEventListener("hashchange", onHash);
+      await refresh();
+      showFromHash();
+    },
+    unmount() {
+      window.removeEventListener("hashchange", onHash);
+      destroyPlots();
+    },
+  };
+}
