@@ -17,8 +17,10 @@ r = 31.5 mm, ℓ = 60 mm, c = 35 mm) L ≈ 12 mH, L/R ≈ 4.5 ms.
 
 Supply (Mean Well RSP-1600-27, shared): the bus draws ``I_s = Σ max(d_k i_k / duty_max, 0)``
 (power balance of the bridges; regeneration is absorbed by the bus capacitors, not the supply);
-the voltage sags as ``V0 − R_out·I_s`` and above ``current_limit`` the supply folds back to
-constant current (V_bus scaled by I_limit / I_s), so every coil loses current together.
+the voltage sags as ``V0 − R_out·I_s``, and where the coils would draw more than
+``current_limit`` the supply turns constant-current: the bus voltage drops to the value at which
+the drawn current equals the limit (solved exactly each sub-step, the currents being affine in
+V_bus over a step), so every coil loses current together.
 """
 
 from __future__ import annotations
@@ -105,16 +107,25 @@ class CoilElectrics:
     def step(self, dt: float) -> None:
         """Advance currents and temperatures by ``dt`` s at the present duties."""
         d = self.duties / self.duty_max
-        i_s = float(np.sum(np.maximum(d * self.currents, 0.0)))
         sp = self.supply
-        if i_s <= sp.current_limit:
-            v_bus = sp.voltage - sp.output_resistance * i_s
-        else:
-            v_bus = (sp.voltage - sp.output_resistance * sp.current_limit) * sp.current_limit / i_s
-        self.bus_voltage, self.supply_current = v_bus, i_s
         r = self.resistance()
-        i_inf = d * v_bus / r
-        self.currents = i_inf + (self.currents - i_inf) * np.exp(-r * dt / self.inductance)
+        decay = np.exp(-r * dt / self.inductance)
+        # Currents at the end of the step are affine in the bus voltage: i = α V + β.
+        alpha = d / r * (1.0 - decay)
+        beta = self.currents * decay
+        i_prev = float(np.sum(np.maximum(d * self.currents, 0.0)))
+        v_bus = sp.voltage - sp.output_resistance * min(i_prev, sp.current_limit)
+        drawn = d * (alpha * v_bus + beta) > 0.0
+        i_s = float(np.sum((d * (alpha * v_bus + beta))[drawn]))
+        if i_s > sp.current_limit:
+            # Constant-current mode: the bus voltage at which the drawn current equals the limit.
+            slope = float(np.sum((d * alpha)[drawn]))
+            offset = float(np.sum((d * beta)[drawn]))
+            if slope > 0:
+                v_bus = float(np.clip((sp.current_limit - offset) / slope, 0.0, v_bus))
+            i_s = float(np.sum(np.maximum(d * (alpha * v_bus + beta), 0.0)))
+        self.bus_voltage, self.supply_current = v_bus, i_s
+        self.currents = alpha * v_bus + beta
         th = self.thermal
         heat = self.currents**2 * r - th.conductance * (self.temperatures - th.water_temperature)
         self.temperatures = self.temperatures + dt * heat / th.capacity

@@ -1,0 +1,85 @@
+"""The closed loop on the twin: frames rendered, localised by OpenCV, controlled, commanded."""
+
+import numpy as np
+import pytest
+
+from controllers.magnetic.paths import path_from_waypoints
+from server.clock import VirtualClock
+from server.experiments.magnetic import run_trial
+from server.loops.magnetic import MagneticLoop, controller_from_config, path_limits
+from server.rigs.magnetic import Frame
+from server.sim.magnetic.plant import sim_magnetic_devices
+
+
+def make_loop(config, model, model_name, pose, seed=0):
+    clock = VirtualClock()
+    devices = sim_magnetic_devices(config, seed, clock, pose)
+    loop = MagneticLoop(devices, controller_from_config(config, model_name), model, config)
+    return loop, devices
+
+
+def test_closed_loop_pulls_in_and_holds_a_still_target(config, models):
+    target = np.array([0.006, -0.004, np.deg2rad(40)])
+    start = target[:2] + np.array([0.0015, 0.0])
+    loop, _ = make_loop(config, models["fea"], "fea", (start, 0.6))
+    loop.set_target(target)
+    samples = [loop.cycle() for _ in range(120)]  # 6 s at 20 Hz
+    late = [s for s in samples if s.t > 3.0]
+    err = np.array([np.linalg.norm(s.true[:2] - target[:2]) for s in late])
+    head = np.array([abs(np.angle(np.exp(1j * (s.true[2] - target[2])))) for s in late])
+    assert np.sqrt(np.mean(err**2)) < 1.5e-4  # 0.15 mm
+    assert head.max() < np.deg2rad(3)
+    assert all(s.found for s in samples) and not loop.fault
+    # the loop saw the needle through the camera, not the truth: measured ≈ true within the
+    # localisation bound
+    assert max(np.linalg.norm(s.measured[:2] - s.true[:2]) for s in late) < 1e-4
+
+
+@pytest.mark.parametrize("model_name", ["fea", "dipole"])
+def test_short_path_finishes_with_finite_small_errors_with_either_model(config, models, model_name):
+    w = np.array([[-0.005, -0.005, np.pi / 4], [0.005, 0.005, np.pi / 4]])
+    path = path_from_waypoints(w, 0.003, np.deg2rad(30), path_limits(config), hold=1.0)
+    r = run_trial(config, models[model_name], model_name, path, seed=1)
+    assert r.sim_time >= path.duration
+    assert np.isfinite(r.position_rms) and r.position_rms < 1e-3
+    assert np.isfinite(r.orientation_rms) and r.orientation_rms < np.deg2rad(10)
+    assert not r.fault and r.missed_frames == 0
+    assert np.all(np.isfinite(r.samples[:, r.columns.index("i_cmd_0_a")]))
+
+
+class LensCap:
+    """A camera whose view is blocked from a given frame on (shows an empty dish)."""
+
+    def __init__(self, camera, from_frame):
+        self.camera, self.from_frame, self.covered = camera, from_frame, True
+
+    def grab(self):
+        f = self.camera.grab()
+        if self.covered and f.index >= self.from_frame:
+            empty = self.camera.renderer.render(None, 0.0)
+            return Frame(empty, f.t_exposure, f.t_ready, f.index)
+        return f
+
+
+def test_missed_frames_de_energise_the_coils_and_latch_until_reset(config, models):
+    config["magnetic_control"]["loop"]["missed_frame_limit"] = 4
+    target = np.array([0.01, 0.01, np.deg2rad(60)])
+    loop, dev = make_loop(config, models["fea"], "fea", (target[:2], target[2]))
+    cap = LensCap(dev.camera, from_frame=20)
+    dev.camera = cap
+    loop.set_target(target)
+    samples = [loop.cycle() for _ in range(20)]
+    assert np.abs(dev.truth.read_currents()).max() > 0.5  # energised while tracking
+    samples += [loop.cycle() for _ in range(3)]
+    assert not loop.fault and samples[-1].duties.any()  # three misses: hold the last command
+    samples.append(loop.cycle())
+    assert loop.fault and not samples[-1].duties.any()
+    dev.clock.advance(0.05)  # ten L/R time constants
+    assert np.abs(dev.truth.read_currents()).max() < 1e-3
+    cap.covered = False  # the needle is visible again: still latched
+    for _ in range(5):
+        s = loop.cycle()
+        assert s.fault and not s.duties.any()
+    loop.reset()
+    s = loop.cycle()
+    assert not s.fault and s.duties.any()
