@@ -257,15 +257,17 @@ class PressureLoop:
                 self._fault = fault
             dt = 1.0 / self.rate_hz if self._last_t is None else now - self._last_t
             self._last_t = now
-            if fault is None and dt > 0:
+            if fault is not None:
+                pump = np.zeros(self.n)
+                vent = np.full(self.n, self.params.safe_vent)
+            elif dt <= 0:  # called twice at one clock time: keep the last command
+                pump, vent = self._status.pump.copy(), self._status.vent.copy()
+            else:
                 active = np.isfinite(setpoints)
                 u = self._pid.update(np.where(active, setpoints, reading), reading, dt)
                 u = np.where(active, u, 0.0)
                 pump = np.clip(u, 0.0, 1.0)
                 vent = u < -self.params.vent_threshold
-            else:
-                pump = np.zeros(self.n)
-                vent = np.full(self.n, self.params.safe_vent and fault is not None)
         if fault is not None:
             self.pneumatics.safe(vent=self.params.safe_vent)
             with self._lock:

@@ -219,3 +219,53 @@ def test_rejects_malformed_configurations():
         solve_rod(m, np.array([0.0, 0.1, -0.2, 0.0, 0.1, 0.2]))
     with pytest.raises(ValueError, match="bending_stiffness"):
         model([0.1, 0.2, 0.3], [0.5])
+
+
+def test_the_twin_rod_reaches_equilibrium_over_the_whole_joint_space():
+    # Full joint limits (θ to π/2, the longest bellows): large, soft, strongly bent shapes. The
+    # equilibrium is checked independently of the solver's moment sums: the internal moment at
+    # each node, summed directly over the distal nodal weights, must equal K (u − u0) + τ.
+    from server.clock import VirtualClock
+    from server.config import load_config
+    from server.sim.soft.arm import SimSoftArm
+
+    m = SimSoftArm(load_config(environ={}), 0, VirtualClock()).params.rod
+    rng = np.random.default_rng(11)
+    n = 1500
+    q = np.stack(
+        [
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 2, n),
+            rng.uniform(0.255, 0.355, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0, np.pi / 2, n),
+            rng.uniform(0.138, 0.389, n),
+        ],
+        1,
+    )
+    sol = solve_rod(m, q)
+    assert sol.converged.all()
+    # Torsion carries no tendon moment: GJ u_z must equal the body-z moment of the distal weight
+    # at element midpoints (direct O(M²) sum, trapezoid-lumped as in the model's docs).
+    i = 0
+    pos, rot = sol.positions[i], sol.rotations[i]
+    n_el = m.n_elements
+    node_mass = np.zeros(2 * n_el + 1)
+    for s_idx in range(m.n_segments):
+        el = m.segment_mass[s_idx] / n_el
+        for e in range(n_el):
+            k = s_idx * n_el + e
+            node_mass[k] += el / 2
+            node_mass[k + 1] += el / 2
+        node_mass[(s_idx + 1) * n_el] += m.end_mass[s_idx]
+    forces = node_mass[:, None] * m.gravity
+    for k in (3, 20, 27):
+        mom = [
+            sum(np.cross(pos[j] - pos[node], forces[j]) for j in range(node + 1, len(pos)))
+            for node in (k, k + 1)
+        ]
+        body_z = 0.5 * (rot[k].T @ mom[0] + rot[k + 1].T @ mom[1])[2]
+        seg = k // n_el
+        assert sol.curvature[i, k, 2] * m.torsional_stiffness[seg, 0] == pytest.approx(
+            body_z, rel=1e-6, abs=1e-9
+        )

@@ -43,7 +43,7 @@ Frames: the base frame as ``server.rigs.soft`` defines it (z along the unbent ar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -325,6 +325,47 @@ def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
     lengths = qs[:, 2]  # (S, N)
     if np.any(lengths <= 0):
         raise ValueError("segment lengths L must be > 0")
+    sol = _solve(model, q, 1.0, None, early_exit=True)
+    bad = np.flatnonzero(~sol.converged)
+    if bad.size == 0:
+        return sol
+    # The few arms the accelerated batch did not bring to equilibrium (large, soft, strongly bent
+    # shapes, where Anderson mixing can cycle): the plain, under-relaxed fixed point, which
+    # converges there, with a larger iteration budget.
+    plain = replace(
+        model, anderson=0, relaxation=0.5 * model.relaxation, max_iter=4 * model.max_iter
+    )
+    sub = _solve(plain, q[bad], 1.0, None, early_exit=False)
+    iterations = sol.iterations + sub.iterations
+    rotations, positions = sol.rotations.copy(), sol.positions.copy()
+    curvature, tip = sol.curvature.copy(), sol.tip.copy()
+    residual, converged = sol.residual.copy(), sol.converged.copy()
+    rotations[bad], positions[bad], curvature[bad], tip[bad] = (
+        sub.rotations,
+        sub.positions,
+        sub.curvature,
+        sub.tip,
+    )
+    residual[bad], converged[bad] = sub.residual, sub.converged
+    return RodSolution(rotations, positions, curvature, tip, iterations, residual, converged)
+
+
+def _solve(
+    model: RodModel,
+    q: np.ndarray,
+    gravity_scale: float,
+    u_init: np.ndarray | None,
+    early_exit: bool,
+) -> RodSolution:
+    """Fixed-point solve of validated q (N, 3S); u_init (N, S·n, 3) or None (unloaded shape).
+
+    With ``early_exit`` the batch stops once at most 1 % of the arms (and > 20 iterations) are
+    left, so that one hard arm does not hold the whole batch to ``max_iter``.
+    """
+    n_seg = model.n_segments
+    n_arm = q.shape[0]
+    qs = q.reshape(n_arm, n_seg, 3).transpose(1, 2, 0)  # (S, 3, N)
+    lengths = qs[:, 2]  # (S, N)
     n_el = int(model.n_elements)
     n_tot = n_seg * n_el
     frac = (np.arange(n_el) + 0.5) / n_el
@@ -356,9 +397,13 @@ def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
         u_z = m_s[:, :, 2:] / gj[:, :, None, None]
         return np.concatenate([u_xy, u_z], 2).reshape(n_tot, 3, n_arm)
 
-    forces = _node_masses(model, lengths)[:, None, :] * np.asarray(model.gravity, float)[:, None]
+    gravity = gravity_scale * np.asarray(model.gravity, float)
+    forces = _node_masses(model, lengths)[:, None, :] * gravity[:, None]
     total_length = lengths.sum(axis=0)
-    u = curvature(np.zeros((n_tot, 3, n_arm)))
+    if u_init is None:
+        u = curvature(np.zeros((n_tot, 3, n_arm)))
+    else:
+        u = np.ascontiguousarray(np.asarray(u_init, float).transpose(1, 2, 0))
     rot, pos = _integrate(u, ds)
     loaded = bool(np.any(forces != 0))
     residual = np.zeros(n_arm)
@@ -375,8 +420,12 @@ def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
         step = u_new - u
         residual = np.sqrt(np.max(np.sum(step * step, axis=1), axis=0)) * total_length
         iterations += 1
-        if np.all(residual < model.tol):
-            u = u_new
+        done = residual < model.tol
+        if np.all(done) or (
+            early_exit and iterations > 20 and np.count_nonzero(~done) <= 0.01 * n_arm
+        ):
+            # Converged arms take their final update (the others keep the last iterate).
+            u = np.where(done, u_new, u)
             rot, pos = _integrate(u, ds)
             break
         g = step.reshape(-1, n_arm)
