@@ -141,8 +141,8 @@ class ActuationEvaluator:
         self.voxels = int(voxels)
         self._offsets = voxel_offsets(length, voxels)
         self._b_weight = 1.0 / self.voxels
-        self._fast = getattr(model, "weighted_planar_sums", None)
-        self._unit = np.empty(2)
+        self._fast = getattr(model, "voxel_sums", None)
+        self._g_scale = self.moment / self.voxels
 
     def __call__(self, position: np.ndarray, heading: float) -> np.ndarray:
         """α (4, n_coils) at ``position`` (2,) m, ``heading`` rad (as :func:`actuation_matrix`)."""
@@ -150,12 +150,14 @@ class ActuationEvaluator:
             return actuation_matrix(
                 self.model, position, heading, self.moment, self.length, self.voxels
             )
-        u = self._unit
-        u[0] = math.cos(heading)
-        u[1] = math.sin(heading)
-        points = np.multiply.outer(self._offsets, u)
-        points += position
-        return self._fast(points, self._b_weight, (self.moment / self.voxels) * u)
+        return self._fast(
+            position,
+            math.cos(heading),
+            math.sin(heading),
+            self._offsets,
+            self._b_weight,
+            self._g_scale,
+        )
 
 
 @dataclass(frozen=True)

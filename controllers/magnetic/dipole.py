@@ -101,6 +101,7 @@ class DipoleModel:
         self._positions_t = np.ascontiguousarray(positions.T)  # (3, k) for the fast path
         self._moments_t = np.ascontiguousarray(moments.T)
         self._minus_z = -positions[:, 2]
+        self._planar_sources = bool(np.all(positions[:, 2] == 0) and np.all(moments[:, 2] == 0))
 
     @classmethod
     def ideal(cls, coils: Sequence[Coil], name: str = "dipole:ideal") -> DipoleModel:
@@ -160,6 +161,9 @@ class DipoleModel:
             Σ_i w_i ∂B_i/∂x_j =
             3μ0/(4π r⁵) [(w·m) r_j + (w·r) m_j + (m·r) w_j − 5 (m·r)(w·r) r_j/r²].
         """
+        if self._planar_sources:
+            r = xy.T[:, :, None] - self._positions_t[:2, None, :]  # (2, m, k)
+            return self._planar_sums(r, b_weight, g_weight[0], g_weight[1])
         mom = self._moments_t  # (3, k)
         r = np.empty((3, xy.shape[0], self.n_coils))  # components first: fewer, larger ops
         np.subtract(xy.T[:, :, None], self._positions_t[:2, None, :], out=r[:2])
@@ -169,7 +173,7 @@ class DipoleModel:
         c = MU0_OVER_4PI * inv_r2 * np.sqrt(inv_r2)
         mr = (r * mom[:, None, :]).sum(axis=0)
         wr = g_weight[0] * r[0] + g_weight[1] * r[1]
-        wm = g_weight @ mom[:2]  # (k,)
+        wm = g_weight[0] * mom[0] + g_weight[1] * mom[1]  # (k,)
         rxy = r[:2]
         out = np.empty((4, self.n_coils))
         # field: Σ_p c [3 (m·r) r / r² − m]
@@ -182,4 +186,63 @@ class DipoleModel:
             + (c3 * wr).sum(axis=0) * mom[:2]
             + np.multiply.outer(g_weight, (c3 * mr).sum(axis=0))
         )
+        return out
+
+    def voxel_sums(
+        self,
+        position: np.ndarray,
+        ux: float,
+        uy: float,
+        offsets: np.ndarray,
+        b_weight: float,
+        g_scale: float,
+    ) -> np.ndarray:
+        """:meth:`weighted_planar_sums` at voxels P + s_k u, g_weight = g_scale · u (control loop).
+
+        Parameters
+        ----------
+        position : ndarray, shape (2,)
+            Needle centre P, m.
+        ux, uy : float
+            Unit heading vector u.
+        offsets : ndarray, shape (v,)
+            Voxel offsets s_k along u, m.
+        b_weight, g_scale : float
+            Field weight and moment per voxel.
+        """
+        gx, gy = g_scale * ux, g_scale * uy
+        if not self._planar_sources:
+            xy = np.stack([position[0] + ux * offsets, position[1] + uy * offsets], axis=1)
+            return self.weighted_planar_sums(xy, b_weight, (gx, gy))
+        # r = P + s u − source, as (component, voxel, coil)
+        r = np.multiply.outer(np.array([ux, uy]), offsets)[:, :, None]
+        r = r + (np.asarray(position, dtype=float)[:, None] - self._positions_t[:2])[:, None, :]
+        return self._planar_sums(r, b_weight, gx, gy)
+
+    def _planar_sums(self, r: np.ndarray, b_weight: float, gx: float, gy: float) -> np.ndarray:
+        """Weighted sums for dipoles in the plane with in-plane moments; r (2, m, k), m.
+
+        With A = μ0/(4π r⁵): Σ B_j = 3 Σ A (m·r) r_j − m_j Σ c, c = μ0/(4π r³), and
+        Σ F_j = 3 [Σ A (w·m − 5 (m·r)(w·r)/r²) r_j + m_j Σ A (w·r) + w_j Σ A (m·r)].
+        """
+        q = 1.0 / (r[0] * r[0] + r[1] * r[1])
+        c = np.sqrt(q)
+        c *= q
+        c *= MU0_OVER_4PI
+        a = c * q
+        mom = self._moments_t[:2]  # (2, k)
+        mr = r[0] * mom[0]
+        mr += r[1] * mom[1]
+        wr = gx * r[0]
+        wr += gy * r[1]
+        x = np.empty((2, *q.shape))
+        np.multiply(a, mr, out=x[0])
+        x[1] = (gx * mom[0] + gy * mom[1]) - 5.0 * mr * wr * q
+        x[1] *= a
+        p = np.einsum("smk,jmk->sjk", x, r)  # (2 sums, 2 components, k)
+        sums = np.stack([c.sum(axis=0), (a * wr).sum(axis=0), x[0].sum(axis=0)])
+        out = np.empty((4, self.n_coils))
+        out[0:2] = b_weight * (3.0 * p[0] - mom * sums[0])
+        out[2] = 3.0 * (p[1, 0] + mom[0] * sums[1] + gx * sums[2])
+        out[3] = 3.0 * (p[1, 1] + mom[1] * sums[1] + gy * sums[2])
         return out

@@ -143,6 +143,10 @@ class TableModel:
         self._last = np.array([nx - 2, ny - 2])
         self._nx = nx
         self._corner = np.array([0, 1, nx, nx + 1])
+        # the actuation fast path works in grid units
+        self._origin_f = self._origin * self._inv_pitch
+        self._last_f = self._last.astype(float)
+        self._strides = np.array([1, nx])
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -206,7 +210,7 @@ class TableModel:
     def weighted_planar_sums(
         self, xy: np.ndarray, b_weight: float, g_weight: np.ndarray
     ) -> np.ndarray:
-        """Summed in-plane field and moment-contracted gradient over points (actuation fast path).
+        """Summed in-plane field and moment-contracted gradient over points.
 
         Parameters
         ----------
@@ -222,10 +226,74 @@ class TableModel:
         ndarray, shape (4, n_coils)
             ``[b_w Σ B_x, b_w Σ B_y, Σ_p Σ_i w_i ∂B_i/∂x, Σ_p Σ_i w_i ∂B_i/∂y]``.
         """
-        idx, w = self._cells(xy)
-        # all corners of all points at once: (6, n_coils) sums of Bx, By, Gxx, Gxy, Gyx, Gyy
-        s = (w.reshape(-1) @ self._planar.take(idx.reshape(-1), axis=0)).reshape(6, self.n_coils)
+        f = np.ascontiguousarray(xy.T) * self._inv_pitch
+        f -= self._origin_f[:, None]
+        return self._grid_sums(f, b_weight, g_weight[0], g_weight[1], clamp=True)
+
+    def voxel_sums(
+        self,
+        position: np.ndarray,
+        ux: float,
+        uy: float,
+        offsets: np.ndarray,
+        b_weight: float,
+        g_scale: float,
+    ) -> np.ndarray:
+        """:meth:`weighted_planar_sums` at voxels P + s_k u, g_weight = g_scale · u (control loop).
+
+        Parameters
+        ----------
+        position : ndarray, shape (2,)
+            Needle centre P, m.
+        ux, uy : float
+            Unit heading vector u.
+        offsets : ndarray, shape (v,)
+            Voxel offsets s_k along u, m.
+        b_weight, g_scale : float
+            Field weight and moment per voxel.
+        """
+        h = self._inv_pitch
+        px = (float(position[0]) * h) - self._origin_f[0]
+        py = (float(position[1]) * h) - self._origin_f[1]
+        s0, s1 = float(offsets[0]) * h, float(offsets[-1]) * h
+        # voxels lie on a segment: its two ends decide whether any voxel needs clamping
+        xs = (px + ux * s0, px + ux * s1)
+        ys = (py + uy * s0, py + uy * s1)
+        inside = (
+            min(xs) >= 0.0
+            and min(ys) >= 0.0
+            and max(xs) < self._last_f[0] + 1.0
+            and max(ys) < self._last_f[1] + 1.0
+        )
+        f = (offsets * h) * np.array([[ux], [uy]])
+        f += np.array([[px], [py]])
+        return self._grid_sums(f, b_weight, g_scale * ux, g_scale * uy, clamp=not inside)
+
+    def _grid_sums(
+        self, f: np.ndarray, b_weight: float, gx: float, gy: float, *, clamp: bool
+    ) -> np.ndarray:
+        """Core of the fast paths: f (2, m) are grid coordinates (x, y rows) of the points."""
+        # same arithmetic as _cells, arranged for the fewest, contiguous numpy calls
+        if clamp:
+            np.maximum(f, 0.0, out=f)
+            np.minimum(f, self._last_f[:, None] + 1.0, out=f)
+            fl = np.floor(f)
+            np.minimum(fl, self._last_f[:, None], out=fl)
+        else:
+            fl = np.floor(f)
+        m = f.shape[1]
+        nodes = np.empty((2, 2, m))  # [node 0|1, axis x|y, point]
+        np.subtract(f, fl, out=nodes[1])
+        np.subtract(1.0, nodes[1], out=nodes[0])
+        w = nodes[:, None, 1, :] * nodes[None, :, 0, :]  # (iy, ix, point)
+        i = fl.astype(np.intp)
+        base = i[1] * self._nx
+        base += i[0]
+        idx = self._corner[:, None] + base  # (corner, point), matching w
+        s = w.reshape(-1) @ self._planar.take(idx.reshape(-1), axis=0)
+        s = s.reshape(6, self.n_coils)
         out = np.empty((4, self.n_coils))
-        np.multiply(b_weight, s[0:2], out=out[0:2])
-        out[2:4] = g_weight[0] * s[2:4] + g_weight[1] * s[4:6]
+        np.multiply(s[0:2], b_weight, out=out[0:2])
+        np.multiply(s[2:4], gx, out=out[2:4])
+        out[2:4] += gy * s[4:6]
         return out

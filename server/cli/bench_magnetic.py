@@ -1,7 +1,7 @@
 """``softmag bench magnetic``: per-call cost of the magnetic models, beside the paper's figures.
 
 Measured: the 4 × 4 actuation matrix α_{B,F} with 6 voxels per call from the FEA table and from the
-dipole (the control loop's evaluator, and the generic path as the in-run baseline), the exact
+dipole (the control loop's evaluator, and the batched path as the in-run baseline), the exact
 model's field and gradient at 12 points (what the simulated rig evaluates per physics sub-step),
 and the time to build the 0.5 mm table of the dish for four coils from the exact model.
 """
@@ -78,19 +78,23 @@ def run(args: argparse.Namespace) -> int:
 
         best, median = _per_call(fast, repeat, number)
 
-        def generic_path(model: object = model) -> np.ndarray:
+        def batched_path(model: object = model) -> np.ndarray:
             p, h = poses[5]
             return actuation_matrix(model, p[None, :], np.array([h]), moment, length, voxels)
 
-        g_best, _ = _per_call(generic_path, repeat, number // 4)
+        g_best, _ = _per_call(batched_path, repeat, number // 4)
         results[key] = {
             "alpha_us": best * 1e6,
             "alpha_median_us": median * 1e6,
-            "generic_path_us": g_best * 1e6,
+            "batched_path_us": g_best * 1e6,
             "goal_us": GOAL_US,
             "paper_ms": PAPER_MS[key],
             "speedup_vs_paper": PAPER_MS[key] * 1e-3 / best,
         }
+    # the machine's floor: one numpy ufunc call on small arrays (α costs ~20 of them)
+    small = rng.uniform(size=(6, 4))
+    op_best, _ = _per_call(lambda: small * small, repeat, number)
+    results["numpy_small_op_us"] = op_best * 1e6
     pts12 = rng.uniform(-0.035, 0.035, (12, 2))
     e_best, e_median = _per_call(lambda: exact.field_and_gradient(pts12), repeat, number // 10)
     a_best, _ = _per_call(
@@ -115,10 +119,11 @@ def run(args: argparse.Namespace) -> int:
     f, d, e = results["fea"], results["dipole"], results["exact"]
     lines = [
         "α_{B,F} 4×4, 6 voxels, per call (best of runs; goal ≤ 20 µs):",
-        f"  FEA table : {f['alpha_us']:7.1f} µs (median {f['alpha_median_us']:.1f}; generic path "
-        f"{f['generic_path_us']:.1f} µs)   paper 1.44 ms → {f['speedup_vs_paper']:.0f}× faster",
-        f"  dipole    : {d['alpha_us']:7.1f} µs (median {d['alpha_median_us']:.1f}; generic path "
-        f"{d['generic_path_us']:.1f} µs)   paper 0.37 ms → {d['speedup_vs_paper']:.0f}× faster",
+        f"  FEA table : {f['alpha_us']:7.1f} µs (median {f['alpha_median_us']:.1f}; batched path "
+        f"{f['batched_path_us']:.1f} µs)   paper 1.44 ms → {f['speedup_vs_paper']:.0f}× faster",
+        f"  dipole    : {d['alpha_us']:7.1f} µs (median {d['alpha_median_us']:.1f}; batched path "
+        f"{d['batched_path_us']:.1f} µs)   paper 0.37 ms → {d['speedup_vs_paper']:.0f}× faster",
+        f"(this machine: one small numpy call = {op_best * 1e6:.2f} µs)",
         f"exact model, field+gradient at 12 points × {exact.n_coils} coils: "
         f"{e['field_and_gradient_12pts_us']:.0f} µs (goal < 200 µs); α from exact "
         f"{e['alpha_us']:.0f} µs",

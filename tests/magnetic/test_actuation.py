@@ -28,7 +28,15 @@ def models(coils):
     x = np.arange(-0.03, 0.03 + 1e-12, 0.001)
     xx, yy = np.meshgrid(x, x)
     b = exact.field(np.c_[xx.ravel(), yy.ravel()]).reshape(len(x), len(x), 4, 3)
-    return {"exact": exact, "dipole": DipoleModel.ideal(coils), "table": TableModel(x, x, b)}
+    ideal = DipoleModel.ideal(coils)
+    lift = np.array([0.0, 0.0, 0.01])
+    lifted = DipoleModel(ideal.positions + lift, ideal.moments + 30 * lift)
+    return {
+        "exact": exact,
+        "dipole": ideal,
+        "dipole3d": lifted,  # off-plane sources take the general dipole fast path
+        "table": TableModel(x, x, b),
+    }
 
 
 def needle_energy(model, centre, heading, currents):
@@ -45,7 +53,7 @@ def test_voxels_split_the_needle_into_equal_segments():
     assert np.ptp(voxel_offsets(0.022, 6)) == pytest.approx(0.022 * 5 / 6)
 
 
-@pytest.mark.parametrize("name", ["exact", "dipole", "table"])
+@pytest.mark.parametrize("name", ["exact", "dipole", "dipole3d", "table"])
 def test_force_and_torque_equal_direct_sums_over_voxels(models, name):
     model = models[name]
     rng = np.random.default_rng(11)
@@ -171,3 +179,18 @@ def test_bad_inputs_are_refused(models):
         actuation_matrix(models["dipole"], np.zeros(2), 0.0, MOMENT, LENGTH, voxels=0)
     with pytest.raises(ValueError, match=r"\(4, n_coils\)"):
         solve_currents(np.zeros((3, 4)), np.zeros(2), np.zeros(2), CurrentLimits(1, 1))
+
+
+def test_table_fast_path_clamps_like_the_lookup_at_the_grid_edge(models):
+    # voxels beyond the table's ±30 mm take the edge values in every path
+    table = models["table"]
+    evaluate = ActuationEvaluator(table, MOMENT, LENGTH, VOXELS)
+    for centre, heading in (([0.028, 0.0], 0.0), ([-0.029, 0.027], 2.4), ([0.0, 0.0], 0.3)):
+        centre = np.array(centre)
+        batch = actuation_matrix(table, centre[None], np.array([heading]), MOMENT, LENGTH)[0]
+        u = np.array([np.cos(heading), np.sin(heading)])
+        pts = np.clip(centre + voxel_offsets(LENGTH, VOXELS)[:, None] * u, -0.03, 0.03)
+        b = table.field(pts)
+        direct_b = b[..., :2].mean(axis=0).T
+        np.testing.assert_allclose(evaluate(centre, heading)[:2], direct_b, rtol=1e-12)
+        np.testing.assert_allclose(evaluate(centre, heading), batch, rtol=1e-12, atol=1e-20)
