@@ -115,6 +115,34 @@ def pressure_loop_params_from_config(section: Mapping[str, Any]) -> PressureLoop
         raise ValueError(f"soft_control config: missing key {exc}") from exc
 
 
+def check_setpoints(pressures_pa: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
+    """Validated absolute set-points (the one rule for pressure limits, used by the loop and
+    by the twin's batched settle).
+
+    Parameters
+    ----------
+    pressures_pa : ndarray, shape (..., n)
+        Set-points, Pa absolute; NaN marks an idle chamber.
+    limits : (float, float)
+        Allowed range, Pa.
+
+    Raises
+    ------
+    ValueError
+        A finite set-point outside the limits, or an infinite one.
+    """
+    p = np.asarray(pressures_pa, float)
+    lo, hi = limits
+    finite = np.isfinite(p)
+    if np.any(np.isinf(p)) or np.any(finite & ((p < lo) | (p > hi))):
+        bad = p[np.isinf(p) | (finite & ((p < lo) | (p > hi)))]
+        raise ValueError(
+            f"pressure set-points must be within [{lo / 1e3:.1f}, {hi / 1e3:.1f}] kPa "
+            f"absolute (or NaN for idle), got {np.round(bad[:4] / 1e3, 3).tolist()} kPa"
+        )
+    return p
+
+
 @dataclass(frozen=True)
 class PressureStatus:
     """Snapshot of the loop after a cycle (all arrays shape (n,), Pa unless stated).
@@ -203,13 +231,7 @@ class PressureLoop:
         p = np.asarray(pressures_pa, float)
         if p.shape != (self.n,):
             raise ValueError(f"set-points must have shape ({self.n},), got {p.shape}")
-        lo, hi = self.params.setpoint_limits
-        finite = np.isfinite(p)
-        if np.any(np.isinf(p)) or np.any(finite & ((p < lo) | (p > hi))):
-            raise ValueError(
-                f"pressure set-points must be within [{lo / 1e3:.1f}, {hi / 1e3:.1f}] kPa "
-                f"absolute (or NaN for idle), got {np.round(p / 1e3, 3).tolist()} kPa"
-            )
+        p = check_setpoints(p, self.params.setpoint_limits)
         with self._lock:
             self._setpoints = p.copy()
 

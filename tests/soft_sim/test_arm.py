@@ -186,3 +186,11 @@ def test_time_domain_twin_is_deterministic_for_a_seed():
 
     assert np.array_equal(run(5), run(5))
     assert not np.array_equal(run(5), run(6))
+
+
+def test_settle_refuses_pressures_the_loop_would_refuse():
+    arm = SimSoftArm(config(), 0, VirtualClock())
+    hi = load_config(environ={})["soft_control"]["pressure"]["setpoint_max_pa"]
+    c = np.zeros((1, 4), int)
+    with pytest.raises(ValueError, match="kPa"):
+        arm.settle(c, c, np.array([[100000.0, hi + 100.0]]), None)

@@ -25,8 +25,9 @@ time-domain path, function for function:
   (:func:`.camera.measured_pose`).
 
 What it does not integrate is the pressure loop itself: the chamber pressure is taken as the
-set-point clamped to the loop's limits (``soft_control.toml``) plus the loop's steady ripple, a
-Gaussian of ``[settle] pressure_sigma_pa``. After a settle the twin is left where the last
+set-point — validated by the loop's own rule, :func:`server.loops.pressure.check_setpoints`, so a
+set-point the loop would refuse is refused here too — plus the loop's steady ripple, a Gaussian
+of ``[settle] pressure_sigma_pa``. After a settle the twin is left where the last
 command put it (motors at the last targets, friction state, pressures), so a time-domain run can
 continue from it.
 """
@@ -43,6 +44,7 @@ import numpy as np
 from controllers.soft.arm import ArmParams, SegmentParams, arm_params_from_config
 from controllers.soft.bellows import natural_length, rest_length
 from server.clock import Clock
+from server.loops.pressure import check_setpoints
 from server.rigs.soft import SoftDevices
 from server.sim.soft.actuators import AxisLimits, MotorBank, SimTendonMotors
 from server.sim.soft.camera import CameraParams, SimPoseCamera, measured_pose
@@ -537,7 +539,7 @@ class SimSoftArm:
         c1_steps, c2_counts : array_like of int, shape (N, 4)
             Slide steps and winder counts, in the order they are commanded.
         pressures_pa : ndarray, shape (N, 2)
-            Chamber set-points, Pa absolute (clamped to the loop's limits, as the loop does).
+            Chamber set-points, Pa absolute, within the loop's limits (``soft_control.toml``).
         rng : numpy Generator or None
             Pressure ripple and camera noise; None for the noise-free steady state.
         """
@@ -574,8 +576,7 @@ class SimSoftArm:
                 for k in range(n):
                     y = np.clip(y, d[k, 1] - h2[k], d[k, 1] + h2[k])
                     delivered[k, 1] = y
-            lo, hi = p.setpoint_limits
-            pressure = np.clip(ps, lo, hi)
+            pressure = check_setpoints(ps, p.setpoint_limits)  # the loop's rule: refuse
             if rng is not None and p.settle_pressure_sigma > 0:
                 pressure = pressure + rng.normal(0.0, p.settle_pressure_sigma, pressure.shape)
             natural = np.stack(
