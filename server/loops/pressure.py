@@ -270,7 +270,13 @@ class PressureLoop:
     def cycle(self) -> PressureStatus:
         """One control period: read, check, PID, actuate. Returns the new status."""
         now = self.clock.now()
-        reading = np.asarray(self.pneumatics.read_pressures(), float)
+        try:
+            reading = np.asarray(self.pneumatics.read_pressures(), float)
+        except (OSError, TimeoutError, ValueError):
+            # A failed bus transaction is a failed reading: same safe state as a NaN.
+            reading = np.full(self.n, np.nan)
+        if reading.shape != (self.n,):
+            reading = np.full(self.n, np.nan)
         with self._lock:
             setpoints = self._setpoints.copy()
             fault = self._fault

@@ -483,7 +483,12 @@ class SimSoftArm:
     def _solve_current(self) -> RodSolution:
         key = self._q_rest.tobytes()
         if self._rod_cache is None or self._rod_cache[0] != key:
-            self._rod_cache = (key, solve_rod(self.params.rod, self._q_rest))
+            # Warm start from the last shape: the arm changes little between camera frames.
+            warm = None if self._rod_cache is None else self._rod_cache[1].curvature
+            sol = solve_rod(self.params.rod, self._q_rest, warm)
+            if not sol.converged.all():
+                sol = solve_rod(self.params.rod, self._q_rest)
+            self._rod_cache = (key, sol)
         return self._rod_cache[1]
 
     def _true_tip_synced(self) -> np.ndarray:

@@ -297,7 +297,7 @@ def _node_masses(model: RodModel, lengths: np.ndarray) -> np.ndarray:
     return node_mass
 
 
-def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
+def solve_rod(model: RodModel, q_rest: np.ndarray, u_init: np.ndarray | None = None) -> RodSolution:
     """Static equilibrium of a batch of arms under gravity.
 
     Parameters
@@ -306,6 +306,9 @@ def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
     q_rest : ndarray, shape (N, 3S) or (3S,)
         Tendon-imposed configuration (α, θ, L) per segment from the base, rad, rad, m (L > 0):
         L is the rod's length, (α, θ) give the mean curvature ū_t the tendons hold.
+    u_init : ndarray, shape (N, S·n, 3), optional
+        Starting curvature (e.g. the previous solution of a slowly changing arm); default the
+        unloaded shape. The equilibrium found is the same to ``model.tol``.
 
     Returns
     -------
@@ -325,7 +328,12 @@ def solve_rod(model: RodModel, q_rest: np.ndarray) -> RodSolution:
     lengths = qs[:, 2]  # (S, N)
     if np.any(lengths <= 0):
         raise ValueError("segment lengths L must be > 0")
-    sol = _solve(model, q, 1.0, None, early_exit=True)
+    if u_init is not None and np.shape(u_init) != (n_arm, n_seg * int(model.n_elements), 3):
+        raise ValueError(
+            f"u_init must have shape ({n_arm}, {n_seg * int(model.n_elements)}, 3), "
+            f"got {np.shape(u_init)}"
+        )
+    sol = _solve(model, q, 1.0, u_init, early_exit=True)
     bad = np.flatnonzero(~sol.converged)
     if bad.size == 0:
         return sol
