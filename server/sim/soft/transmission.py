@@ -22,6 +22,12 @@ This is where the simulated arm departs from the controller's tendon model
   bending the same stiffness enters the rod as the tendon bending stiffness K_t = 2 k r² L (see
   :mod:`.rod`), so the bellows' own elasticity relaxes the commanded bend slightly.
 
+Path lengths are those of the imposed (rest) shape. Gravity redistributes curvature inside a
+segment but, with the tendons holding its integrated bend, leaves the tendon path lengths
+(∫ u·(ρ × e_z) ds) unchanged to first order, so the C2 ropes' path through C1 is not re-solved
+for the sag. Not modelled: slack ropes (the tendons act both ways, as if pretensioned), tendon
+creep / plastic deformation (the paper names it as a residual source), temperature.
+
 With all three off, the imposed shape is exactly the controller's
 ``tendons.q_from_tendon_displacements`` of the motor positions (the tests check it).
 
