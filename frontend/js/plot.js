@@ -99,6 +99,15 @@ export class LinePlot {
     this._ro.disconnect();
   }
 
+  // Data coordinates of a pixel (CSS px from the canvas' top left), after the last draw.
+  invert(px, py) {
+    const { xr, yr, m, w, h } = this.view;
+    return [
+      xr[0] + ((px - m.l) / (w - m.l - m.r)) * (xr[1] - xr[0]),
+      yr[0] + ((h - m.b - py) / (h - m.t - m.b)) * (yr[1] - yr[0]),
+    ];
+  }
+
   ranges(w, h, m) {
     let xr = this.opts.xRange || pad(extent(this.series, "x"), 0.02);
     let yr = this.opts.yRange || pad(extent(this.series, "y"));
@@ -127,6 +136,7 @@ export class LinePlot {
     const { xr, yr } = this.ranges(w, h, m);
     const X = (v) => m.l + ((v - xr[0]) / (xr[1] - xr[0])) * (w - m.l - m.r);
     const Y = (v) => h - m.b - ((v - yr[0]) / (yr[1] - yr[0])) * (h - m.t - m.b);
+    this.view = { xr, yr, m, w, h };
     ctx.font = FONT;
     ctx.lineWidth = 1;
     // grid and ticks

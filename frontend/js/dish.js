@@ -1,0 +1,263 @@
+// The top view of the magnetic rig's dish: coils, dish and reachable disc, a heat map of the
+// selected model, the planned path, the agent's trail, the target and the needle itself; and path
+// drawing with the mouse (pointer events, in dish-frame mm).
+
+const BG = "#0c1116";
+
+export class DishView {
+  constructor(canvas, geometry) {
+    this.canvas = canvas;
+    this.geometry = geometry; // {dish_radius_mm, reach_radius_mm, needle_length_mm, coils: [{x_mm,y_mm,axis,label}]}
+    this.path = []; // planned [[x_mm, y_mm], ...]
+    this.pathValid = true;
+    this.trail = [];
+    this.agent = null; // {x, y, heading_deg, found}
+    this.target = null;
+    this.heatmap = null;
+    this.heatLabel = "";
+    this.drawing = false;
+    this.onDrawn = null;
+    this.drawEnabled = () => true;
+    this._pending = false;
+    this._ro = new ResizeObserver(() => this.request());
+    this._ro.observe(canvas);
+    canvas.addEventListener("pointerdown", (e) => this._down(e));
+    canvas.addEventListener("pointermove", (e) => this._move(e));
+    canvas.addEventListener("pointerup", (e) => this._up(e));
+    canvas.addEventListener("pointercancel", (e) => this._up(e));
+  }
+
+  destroy() {
+    this._ro.disconnect();
+  }
+
+  halfSpan() {
+    const g = this.geometry;
+    let r = g.dish_radius_mm * 1.15;
+    for (const c of g.coils || []) r = Math.max(r, Math.hypot(c.x_mm, c.y_mm) + 6);
+    return r;
+  }
+
+  transform() {
+    const w = this.canvas.clientWidth;
+    const hgt = this.canvas.clientHeight;
+    const s = Math.min(w, hgt) / (2 * this.halfSpan());
+    const cx = w / 2;
+    const cy = hgt / 2;
+    return {
+      X: (x) => cx + x * s,
+      Y: (y) => cy - y * s,
+      s,
+      inv: (px, py) => [(px - cx) / s, (cy - py) / s],
+    };
+  }
+
+  toMm(e) {
+    const r = this.canvas.getBoundingClientRect();
+    return this.transform().inv(e.clientX - r.left, e.clientY - r.top);
+  }
+
+  _down(e) {
+    if (!this.drawEnabled()) return;
+    this.canvas.setPointerCapture(e.pointerId);
+    this.drawing = true;
+    this.path = [this.toMm(e)];
+    this.request();
+  }
+
+  _move(e) {
+    const [x, y] = this.toMm(e);
+    this.cursor = [x, y];
+    if (this.drawing) {
+      const last = this.path[this.path.length - 1];
+      if (Math.hypot(x - last[0], y - last[1]) >= 1.0) this.path.push([x, y]);
+    }
+    this.request();
+  }
+
+  _up() {
+    if (!this.drawing) return;
+    this.drawing = false;
+    if (this.onDrawn) this.onDrawn(this.path);
+    this.request();
+  }
+
+  setPath(points, valid = true) {
+    this.path = points;
+    this.pathValid = valid;
+    this.request();
+  }
+
+  pushTrail(x, y) {
+    if (!Number.isFinite(x) || !Number.isFinite(y)) return;
+    const last = this.trail[this.trail.length - 1];
+    if (!last || Math.hypot(x - last[0], y - last[1]) > 0.05) this.trail.push([x, y]);
+    if (this.trail.length > 3000) this.trail.splice(0, this.trail.length - 3000);
+  }
+
+  request() {
+    if (this._pending) return;
+    this._pending = true;
+    requestAnimationFrame(() => {
+      this._pending = false;
+      this.draw();
+    });
+  }
+
+  draw() {
+    const canvas = this.canvas;
+    const dpr = window.devicePixelRatio || 1;
+    const w = canvas.clientWidth;
+    const hgt = canvas.clientHeight;
+    if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(hgt * dpr)) {
+      canvas.width = Math.round(w * dpr);
+      canvas.height = Math.round(hgt * dpr);
+    }
+    const ctx = canvas.getContext("2d");
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.fillStyle = BG;
+    ctx.fillRect(0, 0, w, hgt);
+    const { X, Y, s } = this.transform();
+    const g = this.geometry;
+    const R = g.dish_radius_mm;
+    ctx.font = "11px ui-monospace, monospace";
+
+    // heat map, clipped to the dish
+    if (this.heatmap) {
+      ctx.save();
+      ctx.beginPath();
+      ctx.arc(X(0), Y(0), R * s, 0, 2 * Math.PI);
+      ctx.clip();
+      this.heatmap.draw(ctx, X, Y);
+      ctx.restore();
+      this.heatmap.drawBar(ctx, w - 40, 20, 12, Math.min(240, hgt - 60), this.heatLabel);
+    }
+    // grid every 10 mm inside the dish
+    ctx.strokeStyle = "rgba(138,150,168,0.15)";
+    ctx.lineWidth = 1;
+    for (let v = -Math.floor(R / 10) * 10; v <= R; v += 10) {
+      const c = Math.sqrt(Math.max(0, R * R - v * v));
+      ctx.beginPath();
+      ctx.moveTo(X(v), Y(-c));
+      ctx.lineTo(X(v), Y(c));
+      ctx.moveTo(X(-c), Y(v));
+      ctx.lineTo(X(c), Y(v));
+      ctx.stroke();
+    }
+    // dish and reachable disc
+    ctx.strokeStyle = "#8a96a8";
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    ctx.arc(X(0), Y(0), R * s, 0, 2 * Math.PI);
+    ctx.stroke();
+    if (g.reach_radius_mm) {
+      ctx.setLineDash([4, 4]);
+      ctx.strokeStyle = "rgba(138,150,168,0.6)";
+      ctx.beginPath();
+      ctx.arc(X(0), Y(0), g.reach_radius_mm * s, 0, 2 * Math.PI);
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    // coils: a block on each axis, facing the centre
+    for (const c of g.coils || []) {
+      const d = Math.hypot(c.x_mm, c.y_mm) || 1;
+      const ux = c.x_mm / d;
+      const uy = c.y_mm / d;
+      const len = c.length_mm || 12;
+      const half = (c.radius_mm || 10) * 1.0;
+      const ax = c.x_mm + ux * len;
+      const ay = c.y_mm + uy * len;
+      ctx.fillStyle = "#5d4037";
+      ctx.strokeStyle = "#bcaaa4";
+      ctx.beginPath();
+      ctx.moveTo(X(c.x_mm - uy * half), Y(c.y_mm + ux * half));
+      ctx.lineTo(X(c.x_mm + uy * half), Y(c.y_mm - ux * half));
+      ctx.lineTo(X(ax + uy * half), Y(ay - ux * half));
+      ctx.lineTo(X(ax - uy * half), Y(ay + ux * half));
+      ctx.closePath();
+      ctx.fill();
+      ctx.stroke();
+      ctx.fillStyle = "#d7ccc8";
+      ctx.textAlign = "center";
+      ctx.textBaseline = "middle";
+      ctx.fillText(c.label || "", X(c.x_mm + ux * len * 0.5), Y(c.y_mm + uy * len * 0.5));
+    }
+    // axes labels
+    ctx.fillStyle = "#8a96a8";
+    ctx.textAlign = "left";
+    ctx.textBaseline = "top";
+    ctx.fillText("x (mm) →", X(R * 0.55), Y(-2));
+    ctx.fillText("↑ y (mm)", X(2), Y(R * 0.98));
+    ctx.fillText(`dish Ø ${(2 * R).toFixed(0)} mm · grid 10 mm`, 8, 8);
+    // planned path
+    if (this.path.length) {
+      ctx.strokeStyle = this.pathValid ? "#ffb74d" : "#e57373";
+      ctx.lineWidth = 2;
+      ctx.setLineDash(this.drawing ? [] : [6, 3]);
+      ctx.beginPath();
+      this.path.forEach(([x, y], i) => (i ? ctx.lineTo(X(x), Y(y)) : ctx.moveTo(X(x), Y(y))));
+      ctx.stroke();
+      ctx.setLineDash([]);
+      const [sx, sy] = this.path[0];
+      ctx.fillStyle = ctx.strokeStyle;
+      ctx.beginPath();
+      ctx.arc(X(sx), Y(sy), 4, 0, 2 * Math.PI);
+      ctx.fill();
+    }
+    // trail
+    if (this.trail.length > 1) {
+      ctx.strokeStyle = "rgba(79,195,247,0.8)";
+      ctx.lineWidth = 1.5;
+      ctx.beginPath();
+      this.trail.forEach(([x, y], i) => (i ? ctx.lineTo(X(x), Y(y)) : ctx.moveTo(X(x), Y(y))));
+      ctx.stroke();
+    }
+    // target: crosshair and heading tick
+    if (this.target && Number.isFinite(this.target.x)) {
+      const { x, y } = this.target;
+      ctx.strokeStyle = "#81c784";
+      ctx.lineWidth = 1.5;
+      ctx.beginPath();
+      ctx.arc(X(x), Y(y), 6, 0, 2 * Math.PI);
+      ctx.moveTo(X(x) - 10, Y(y));
+      ctx.lineTo(X(x) + 10, Y(y));
+      ctx.moveTo(X(x), Y(y) - 10);
+      ctx.lineTo(X(x), Y(y) + 10);
+      ctx.stroke();
+      if (Number.isFinite(this.target.heading_deg)) {
+        const a = (this.target.heading_deg * Math.PI) / 180;
+        ctx.setLineDash([3, 3]);
+        ctx.beginPath();
+        ctx.moveTo(X(x - (Math.cos(a) * g.needle_length_mm) / 2), Y(y - (Math.sin(a) * g.needle_length_mm) / 2));
+        ctx.lineTo(X(x + (Math.cos(a) * g.needle_length_mm) / 2), Y(y + (Math.sin(a) * g.needle_length_mm) / 2));
+        ctx.stroke();
+        ctx.setLineDash([]);
+      }
+    }
+    // the needle: a bar of its length along the heading, north end marked
+    if (this.agent && Number.isFinite(this.agent.x)) {
+      const { x, y } = this.agent;
+      const a = ((this.agent.heading_deg || 0) * Math.PI) / 180;
+      const L = g.needle_length_mm / 2;
+      ctx.strokeStyle = this.agent.found === false ? "#e57373" : "#eceff1";
+      ctx.lineWidth = Math.max(2.5, (g.needle_diameter_mm || 1) * s);
+      ctx.lineCap = "round";
+      ctx.beginPath();
+      ctx.moveTo(X(x - Math.cos(a) * L), Y(y - Math.sin(a) * L));
+      ctx.lineTo(X(x + Math.cos(a) * L), Y(y + Math.sin(a) * L));
+      ctx.stroke();
+      ctx.lineCap = "butt";
+      ctx.fillStyle = "#e53935";
+      ctx.beginPath();
+      ctx.arc(X(x + Math.cos(a) * L), Y(y + Math.sin(a) * L), 3.5, 0, 2 * Math.PI);
+      ctx.fill();
+    }
+    if (this.cursor && this.drawEnabled()) {
+      const [cx, cy] = this.cursor;
+      ctx.fillStyle = "#8a96a8";
+      ctx.textAlign = "right";
+      ctx.textBaseline = "bottom";
+      ctx.fillText(`x ${cx.toFixed(1)}  y ${cy.toFixed(1)} mm`, w - 8, hgt - 6);
+    }
+  }
+}

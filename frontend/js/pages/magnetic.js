@@ -1,0 +1,412 @@
+// Magnetic rig: live top view of the dish (agent, target, trail), path drawing / P1–P5 / upload,
+// model (dipole, FEA or both in turn), speed and trials, run and stop; live error and currents;
+// field, gradient and singularity maps of the selected model.
+
+import * as api from "../api.js";
+import { DishView } from "../dish.js";
+import { HeatMap } from "../heatmap.js";
+import { magneticInfo, readMagnetic } from "../magnetic_data.js";
+import { COLORS, TimePlot } from "../plot.js";
+import { clear, fmt, h, readNumber, say, segmented } from "../ui.js";
+import { viserFrame } from "../viser.js";
+
+const MAX_POINTS = 200;
+
+// Resample a drawn polyline to points at least `step` mm apart (and at most MAX_POINTS).
+export function simplify(points, step) {
+  if (points.length < 2) return points.slice();
+  let length = 0;
+  for (let i = 1; i < points.length; i++) length += Math.hypot(points[i][0] - points[i - 1][0], points[i][1] - points[i - 1][1]);
+  const spacing = Math.max(step, length / (MAX_POINTS - 1));
+  const out = [points[0]];
+  let acc = 0;
+  for (let i = 1; i < points.length; i++) {
+    acc += Math.hypot(points[i][0] - points[i - 1][0], points[i][1] - points[i - 1][1]);
+    if (acc >= spacing) {
+      out.push(points[i]);
+      acc = 0;
+    }
+  }
+  const last = points[points.length - 1];
+  const end = out[out.length - 1];
+  if (end !== last) {
+    if (Math.hypot(last[0] - end[0], last[1] - end[1]) < spacing / 3 && out.length > 1) out[out.length - 1] = last;
+    else out.push(last);
+  }
+  return out;
+}
+
+// Headings along the path (deg): the direction of travel, the last point keeping the previous.
+export function tangentHeadings(points) {
+  return points.map((p, i) => {
+    const a = points[Math.min(i, points.length - 2)];
+    const b = points[Math.min(i + 1, points.length - 1)];
+    return (Math.atan2(b[1] - a[1], b[0] - a[0]) * 180) / Math.PI;
+  });
+}
+
+export function parseWaypoints(text) {
+  const trimmed = text.trim();
+  let rows = [];
+  if (trimmed.startsWith("[") || trimmed.startsWith("{")) {
+    let data = JSON.parse(trimmed);
+    if (!Array.isArray(data)) data = data.waypoints_mm || data.waypoints || data.points || [];
+    rows = data.map((p) => (Array.isArray(p) ? p : [p.x_mm, p.y_mm, p.heading_deg]));
+  } else {
+    for (const line of trimmed.split(/\r?\n/)) {
+      const cells = line.split(/[,;\t ]+/).filter(Boolean);
+      if (!cells.length || cells.some((c) => Number.isNaN(Number(c)))) continue; // header or comment
+      rows.push(cells.map(Number));
+    }
+  }
+  rows = rows.map((r) => r.slice(0, 3).map(Number));
+  if (rows.length < 2) throw new Error("a waypoint file needs at least two rows of x_mm, y_mm[, heading_deg]");
+  for (const r of rows) {
+    if (r.length < 2 || !r.slice(0, 2).every(Number.isFinite)) throw new Error("every waypoint needs finite x_mm and y_mm");
+  }
+  return rows;
+}
+
+export function page(app) {
+  let info;
+  let dish;
+  let errPlot;
+  let curPlot;
+  let offState;
+  let offHealth;
+  let live;
+  let msg;
+  let seqMsg;
+  let source;
+  let modelSel;
+  let mapSel;
+  let mapModel;
+  let inputs = {};
+  let drawn = [];
+  let uploaded = null;
+  let queue = [];
+  let running = null; // {run_id, model}
+  let pollTimer = null;
+  let lastRun = null;
+  let runBtn;
+  let stopBtn;
+  let mapToken = 0;
+
+  function currentWaypoints() {
+    const src = source.value();
+    if (src === "draw") {
+      if (drawn.length < 2) throw new Error("draw a path on the dish first (press and drag)");
+      const pts = simplify(drawn, 2);
+      const fixed = inputs.headingMode.value === "fixed";
+      const hd = fixed ? readNumber(inputs.heading, "heading", { min: -180, max: 180 }) : null;
+      const heads = fixed ? pts.map(() => hd) : tangentHeadings(pts);
+      return pts.map((p, i) => [p[0], p[1], heads[i]]);
+    }
+    if (src === "upload") {
+      if (!uploaded) throw new Error("choose a waypoint file (CSV x_mm,y_mm[,heading_deg] or JSON) first");
+      return uploaded.map((r) => (r.length > 2 && Number.isFinite(r[2]) ? r : [r[0], r[1], 0]));
+    }
+    return null; // a standard path, named
+  }
+
+  // Validation in the page, before anything is sent: inside the reachable disc, limits known.
+  function checkPoints(points) {
+    const r = info.reach_radius_mm;
+    for (const [x, y] of points) {
+      if (Math.hypot(x, y) > r + 1e-9) {
+        throw new Error(`waypoint (${x.toFixed(1)}, ${y.toFixed(1)}) mm is outside the reachable disc (radius ${r.toFixed(1)} mm)`);
+      }
+    }
+  }
+
+  function previewPath() {
+    const src = source.value();
+    let pts = [];
+    let ok = true;
+    try {
+      if (src === "draw") pts = drawn.length > 1 ? simplify(drawn, 2) : drawn;
+      else if (src === "upload") pts = uploaded || [];
+      else pts = (info.paths[src] || []).map((p) => [p[0], p[1]]);
+      checkPoints(pts);
+    } catch {
+      ok = false;
+    }
+    dish.setPath(pts, ok);
+  }
+
+  function runRequests() {
+    const speed = readNumber(inputs.speed, "speed", { min: info.min_speed_mm_s, max: info.max_speed_mm_s });
+    const trials = readNumber(inputs.trials, "trials", { min: 1, max: 20, integer: true });
+    const wp = currentWaypoints();
+    if (wp) checkPoints(wp);
+    const models = modelSel.value() === "both" ? ["dipole", "fea"] : [modelSel.value()];
+    const list = [];
+    for (let k = 0; k < trials; k++) {
+      for (const model of models) {
+        const body = { model, speed_mm_s: speed };
+        if (wp) body.waypoints_mm = wp;
+        else body.path = source.value();
+        list.push(body);
+      }
+    }
+    return list;
+  }
+
+  async function startNext() {
+    if (!queue.length) {
+      running = null;
+      say(seqMsg, lastRun ? `finished; last run #${lastRun}` : "", "ok");
+      updateButtons();
+      return;
+    }
+    const body = queue.shift();
+    try {
+      const out = await api.command("magnetic", "POST", "/magnetic/run", body);
+      running = { run_id: out.run_id, model: body.model };
+      lastRun = out.run_id;
+      dish.trail = [];
+      errPlot.clear();
+      curPlot.clear();
+      say(seqMsg, `run #${out.run_id} · ${body.model} · ${body.path || `${body.waypoints_mm.length} waypoints`}` +
+        (queue.length ? ` · ${queue.length} more queued` : ""), "ok");
+      say(msg, "");
+      pollTimer = setTimeout(poll, 500);
+    } catch (err) {
+      queue = [];
+      running = null;
+      say(msg, err.detail || err.message);
+    }
+    updateButtons();
+  }
+
+  async function poll() {
+    if (!running) return;
+    try {
+      const run = await api.get(`/runs/${running.run_id}`);
+      if (run.outcome === "running") {
+        pollTimer = setTimeout(poll, 500);
+        return;
+      }
+      if (run.outcome !== "completed") {
+        say(seqMsg, `run #${run.id} ended: ${run.outcome}${queue.length ? "; the rest of the sequence was dropped" : ""}`);
+        queue = [];
+      }
+      running = null;
+      startNext();
+    } catch (err) {
+      pollTimer = setTimeout(poll, 1000);
+    }
+  }
+
+  async function run() {
+    say(msg, "");
+    let list;
+    try {
+      list = runRequests();
+    } catch (err) {
+      say(msg, err.message);
+      return;
+    }
+    queue = list;
+    startNext();
+  }
+
+  async function stop() {
+    queue = [];
+    clearTimeout(pollTimer);
+    try {
+      await api.command("magnetic", "POST", "/magnetic/stop", {});
+      say(seqMsg, "stopped", "ok");
+    } catch (err) {
+      say(msg, err.detail || err.message);
+    }
+    running = null;
+    updateButtons();
+  }
+
+  function updateButtons() {
+    app.setOff(runBtn, Boolean(running));
+  }
+
+  async function loadMap() {
+    const kind = mapSel.value();
+    const token = ++mapToken;
+    if (kind === "none") {
+      dish.heatmap = null;
+      dish.request();
+      return;
+    }
+    const query = { model: mapModel.value };
+    if (kind === "singularity") {
+      try {
+        query.heading_deg = readNumber(inputs.mapHeading, "map heading", { min: -180, max: 180 });
+      } catch (err) {
+        say(msg, err.message);
+        return;
+      }
+    }
+    say(msg, `computing the ${kind} map of the ${mapModel.value} model…`, "ok");
+    try {
+      const out = await api.get(`/magnetic/maps/${kind}`, { query });
+      if (token !== mapToken) return;
+      const m = { x: out.x_mm, y: out.y_mm, z: out.values };
+      dish.heatmap = new HeatMap(m, { log: kind === "singularity" });
+      dish.heatLabel = `${out.label || kind} (${out.unit || ""})`;
+      dish.request();
+      say(msg, "");
+    } catch (err) {
+      if (token === mapToken) say(msg, err.detail || err.message);
+    }
+  }
+
+  function onState(msgIn) {
+    if (msgIn.type !== "state") return;
+    const s = readMagnetic(msgIn.state);
+    dish.agent = s.pose;
+    dish.target = s.target;
+    if (s.pose) dish.pushTrail(s.pose.x, s.pose.y);
+    dish.request();
+    if (Number.isFinite(s.t_s)) {
+      errPlot.push(s.t_s, [s.error_mm]);
+      curPlot.push(s.t_s, [...s.currents_cmd, ...s.currents_meas]);
+    }
+    live.x.textContent = fmt(s.pose?.x, 2);
+    live.y.textContent = fmt(s.pose?.y, 2);
+    live.hd.textContent = fmt(s.pose?.heading_deg, 1);
+    live.tx.textContent = s.target ? `${fmt(s.target.x, 2)}, ${fmt(s.target.y, 2)}` : "—";
+    live.err.textContent = fmt(s.error_mm, 2);
+    live.model.textContent = s.model || "—";
+    live.run.textContent = s.run_id ? `#${s.run_id}` : "none";
+    live.cur.textContent = s.currents_meas.length ? s.currents_meas.map((v) => fmt(v, 2)).join(" / ") : "—";
+  }
+
+  return {
+    async mount(view) {
+      msg = h("div", { class: "msg", id: "mag-msg" });
+      seqMsg = h("div", { class: "msg", id: "mag-seq" });
+      try {
+        info = await magneticInfo();
+      } catch (err) {
+        view.append(h("section", { class: "panel" }, h("h2", {}, "Magnetic rig"), h("p", { class: "msg error", role: "alert" },
+          `The magnetic rig is not available: ${err.detail || err.message}`)));
+        return;
+      }
+      const canvas = h("canvas", { class: "dish", id: "dish", "aria-label": "top view of the dish; drag to draw a path" });
+      dish = new DishView(canvas, info);
+      dish.drawEnabled = () => source.value() === "draw" && !running;
+      dish.onDrawn = (pts) => {
+        drawn = pts;
+        previewPath();
+        say(msg, drawn.length > 1 ? `path drawn: ${simplify(drawn, 2).length} waypoints` : "", "ok");
+        try {
+          checkPoints(simplify(drawn, 2));
+        } catch (err) {
+          say(msg, err.message);
+        }
+      };
+      const mk = (label, el) => h("label", { class: "inline" }, label, el);
+      inputs = {
+        speed: h("input", { type: "number", id: "mag-speed", step: "0.5", value: info.default_speed_mm_s,
+          min: info.min_speed_mm_s, max: info.max_speed_mm_s, dataset: { cmd: "magnetic" } }),
+        trials: h("input", { type: "number", id: "mag-trials", step: "1", value: 1, min: 1, max: 20, dataset: { cmd: "magnetic" } }),
+        headingMode: h("select", { id: "mag-heading-mode" }, h("option", { value: "tangent" }, "along the path"), h("option", { value: "fixed" }, "fixed")),
+        heading: h("input", { type: "number", id: "mag-heading", step: "5", value: 45, min: -180, max: 180 }),
+        file: h("input", { type: "file", id: "mag-file", accept: ".csv,.txt,.json" }),
+        mapHeading: h("input", { type: "number", id: "map-heading", step: "5", value: 45, min: -180, max: 180 }),
+      };
+      inputs.file.addEventListener("change", async () => {
+        const f = inputs.file.files[0];
+        if (!f) return;
+        try {
+          uploaded = parseWaypoints(await f.text());
+          checkPoints(uploaded);
+          say(msg, `${uploaded.length} waypoints loaded from ${f.name}`, "ok");
+        } catch (err) {
+          say(msg, `${f.name}: ${err.message}`);
+        }
+        previewPath();
+      });
+      source = segmented(
+        [{ value: "draw", label: "Draw" }, ...info.path_names.map((p) => ({ value: p, label: p })), { value: "upload", label: "Upload" }],
+        "draw", () => { previewPath(); showSourceOptions(); });
+      source.el.id = "mag-source";
+      const drawOpts = h("div", { class: "row" }, h("span", { class: "hint" }, "Press and drag on the dish."),
+        h("button", { type: "button", onclick: () => { drawn = []; previewPath(); } }, "Clear"),
+        mk("heading", inputs.headingMode), inputs.heading, h("span", { class: "hint" }, "deg"));
+      const uploadOpts = h("div", { class: "row" }, inputs.file, h("span", { class: "hint" }, "x_mm, y_mm[, heading_deg] per row"));
+      const showSourceOptions = () => {
+        drawOpts.hidden = source.value() !== "draw";
+        uploadOpts.hidden = source.value() !== "upload";
+      };
+      showSourceOptions();
+      modelSel = segmented([{ value: "dipole", label: "Dipole" }, { value: "fea", label: "FEA table" }, { value: "both", label: "Both in turn" }], "fea");
+      modelSel.el.id = "mag-model";
+      runBtn = h("button", { type: "button", class: "primary", id: "mag-run", dataset: { cmd: "magnetic" }, onclick: run }, "Run");
+      stopBtn = h("button", { type: "button", class: "stop", id: "mag-stop", dataset: { cmd: "magnetic" }, onclick: stop }, "Stop");
+      mapSel = segmented([{ value: "none", label: "None" }, { value: "field", label: "Field |B|" },
+        { value: "gradient", label: "Gradient" }, { value: "singularity", label: "Singularity" }], "none", loadMap);
+      mapSel.el.id = "map-kind";
+      mapModel = h("select", { id: "map-model" }, info.models.map((m) => h("option", { value: m, selected: m === "fea" }, m)));
+      mapModel.addEventListener("change", loadMap);
+      inputs.mapHeading.addEventListener("change", () => { if (mapSel.value() === "singularity") loadMap(); });
+      live = {};
+      const dd = (k) => (live[k] = h("dd", { id: `mag-live-${k}` }, "—"));
+      const errCanvas = h("canvas", { class: "plot", id: "mag-error-plot" });
+      const curCanvas = h("canvas", { class: "plot", id: "mag-currents-plot" });
+      const nc = info.coils.length;
+      view.append(h("div", { class: "grid main-side" },
+        h("section", { class: "panel tight" }, canvas),
+        h("div", { class: "stack" },
+          h("section", { class: "panel" }, h("h2", {}, "Live"),
+            h("dl", { class: "kv" },
+              h("dt", {}, "x, y (mm)"), h("dd", {}, live.x = h("span", { id: "mag-x" }, "—"), ", ", live.y = h("span", { id: "mag-y" }, "—")),
+              h("dt", {}, "heading (deg)"), dd("hd"),
+              h("dt", {}, "target (mm)"), dd("tx"),
+              h("dt", {}, "error (mm)"), dd("err"),
+              h("dt", {}, `currents (A)`), dd("cur"),
+              h("dt", {}, "model"), dd("model"),
+              h("dt", {}, "run"), dd("run"))),
+          h("section", { class: "panel stack" }, h("h2", {}, "Path run"),
+            h("fieldset", {}, h("legend", {}, "path"), source.el, drawOpts, uploadOpts),
+            h("fieldset", {}, h("legend", {}, "model"), modelSel.el),
+            h("div", { class: "row" }, mk("speed (mm/s)", inputs.speed),
+              h("span", { class: "limits" }, `${info.min_speed_mm_s}–${info.max_speed_mm_s}`), mk("trials", inputs.trials)),
+            h("div", { class: "row" }, runBtn, stopBtn), seqMsg, msg),
+          h("section", { class: "panel stack" }, h("h2", {}, "Model maps"),
+            mapSel.el,
+            h("div", { class: "row" }, mk("model", mapModel), mk("heading for singularity (deg)", inputs.mapHeading))),
+        )),
+      h("div", { class: "grid cols-2", style: "margin-top:12px" },
+        h("section", { class: "panel" }, h("h3", {}, "Position error (mm)"), errCanvas),
+        h("section", { class: "panel" }, h("h3", {}, `Coil currents (A) — solid: commanded, dashed: measured`), curCanvas)),
+      h("details", { class: "panel", style: "margin-top:12px", id: "mag-3d" }, h("summary", {}, "3D view (viser)"),
+        viserFrame(app.health, "viser 3D view of the magnetic rig", "mag-viser")));
+      errPlot = new TimePlot(errCanvas, ["error"], { yLabel: "error (mm)", yMin0: true, windowS: 30 });
+      const names = [...info.coils.map((c) => `${c.label} cmd`), ...info.coils.map((c) => `${c.label} meas`)];
+      curPlot = new TimePlot(curCanvas, names, {
+        yLabel: "current (A)", windowS: 30,
+        colors: [...COLORS.slice(0, nc), ...COLORS.slice(0, nc)],
+        dashes: [...Array(nc).fill([]), ...Array(nc).fill([4, 3])],
+      });
+      curPlot.opts.legend = true;
+      curPlot.series = curPlot.data;
+      for (let i = nc; i < 2 * nc; i++) curPlot.data[i].name = "";
+      curPlot.setLines([{ y: info.current_limit_a, color: "#e57373" }, { y: -info.current_limit_a, color: "#e57373" }]);
+      previewPath();
+      offState = app.streams.magnetic.on(onState);
+      offHealth = app.onHealth((hl) => {
+        const st = hl.rigs.magnetic;
+        if (st && !st.active_run && running === null) app.setOff(runBtn, false);
+      });
+      updateButtons();
+    },
+    unmount() {
+      offState?.();
+      offHealth?.();
+      clearTimeout(pollTimer);
+      dish?.destroy();
+      errPlot?.destroy();
+      curPlot?.destroy();
+    },
+  };
+}

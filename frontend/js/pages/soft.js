@@ -1,0 +1,381 @@
+// Soft arm: chamber pressures per segment (sliders + numbers within the limits), measured
+// pressure vs set-point, tendon commands, CC parameters / tip target; a trajectory drawn in a
+// chosen plane of the workspace or a standard shape, run with pure NN / hybrid / closed loop;
+// live tip error.
+
+import * as api from "../api.js";
+import { COLORS, LinePlot, TimePlot } from "../plot.js";
+import { readSoft, softInfo } from "../soft_data.js";
+import { clear, fmt, h, readNumber, say, segmented } from "../ui.js";
+import { viserFrame } from "../viser.js";
+
+const PLANES = { xy: ["x", "y", "z"], xz: ["x", "z", "y"], yz: ["y", "z", "x"] };
+const AXIS = { x: 0, y: 1, z: 2 };
+
+export function page(app) {
+  let info;
+  let offState;
+  let pPlot;
+  let errPlot;
+  let planePlot;
+  let msgP;
+  let msgT;
+  let msgC;
+  let seqMsg;
+  let plane;
+  let shape;
+  let modelSel;
+  let sliders = [];
+  let numbers = [];
+  let live = {};
+  let tendonBox;
+  let drawn = [];
+  let drawing = false;
+  let trail = [];
+  let tip = null;
+  let target = null;
+  let depth;
+  let runBtn;
+  let running = null;
+  let pollTimer;
+  let cc = [];
+  let tipIn = [];
+
+  function ranges() {
+    const [a, b] = PLANES[plane.value()];
+    return [info.workspace[a], info.workspace[b]];
+  }
+
+  function redrawPlane() {
+    const [a, b, c] = PLANES[plane.value()];
+    const [ra, rb] = ranges();
+    const series = [];
+    if (ra && rb) {
+      series.push({ name: "workspace", color: "#546e7a", dash: [3, 3], width: 1,
+        x: [ra[0], ra[1], ra[1], ra[0], ra[0]], y: [rb[0], rb[0], rb[1], rb[1], rb[0]] });
+    }
+    if (drawn.length) series.push({ name: "trajectory", color: "#ffb74d", width: 2, x: drawn.map((p) => p[0]), y: drawn.map((p) => p[1]) });
+    if (trail.length > 1) {
+      series.push({ name: "tip trail", color: COLORS[0], x: trail.map((p) => p[AXIS[a]]), y: trail.map((p) => p[AXIS[b]]) });
+    }
+    if (target) series.push({ name: "target", color: "#81c784", points: 5, x: [target[AXIS[a]]], y: [target[AXIS[b]]] });
+    if (tip) series.push({ name: "tip", color: "#eceff1", points: 4, x: [tip[AXIS[a]]], y: [tip[AXIS[b]]] });
+    planePlot.opts.xLabel = `${a} (mm)`;
+    planePlot.opts.yLabel = `${b} (mm)`;
+    if (ra && rb) {
+      const pa = (ra[1] - ra[0]) * 0.08;
+      const pb = (rb[1] - rb[0]) * 0.08;
+      planePlot.opts.xRange = [ra[0] - pa, ra[1] + pa];
+      planePlot.opts.yRange = [rb[0] - pb, rb[1] + pb];
+    }
+    depth.previousElementSibling.textContent = `${c} (mm)`;
+    planePlot.setSeries(series);
+  }
+
+  function planePoint(e) {
+    const r = e.target.getBoundingClientRect();
+    return planePlot.invert(e.clientX - r.left, e.clientY - r.top);
+  }
+
+  function wireDrawing(canvas) {
+    canvas.addEventListener("pointerdown", (e) => {
+      if (running || app.locked("soft")) return;
+      canvas.setPointerCapture(e.pointerId);
+      drawing = true;
+      shape.set("draw");
+      drawn = [planePoint(e)];
+      redrawPlane();
+    });
+    canvas.addEventListener("pointermove", (e) => {
+      if (!drawing) return;
+      const p = planePoint(e);
+      const last = drawn[drawn.length - 1];
+      if (Math.hypot(p[0] - last[0], p[1] - last[1]) >= 1.0) drawn.push(p);
+      redrawPlane();
+    });
+    const end = () => {
+      if (!drawing) return;
+      drawing = false;
+      try {
+        checkDrawn();
+        say(msgT, `trajectory drawn: ${drawn.length} points in the ${plane.value()} plane`, "ok");
+      } catch (err) {
+        say(msgT, err.message);
+      }
+    };
+    canvas.addEventListener("pointerup", end);
+    canvas.addEventListener("pointercancel", end);
+  }
+
+  function checkDrawn() {
+    if (drawn.length < 3) throw new Error("draw a trajectory of at least 3 points in the plane (press and drag)");
+    const [ra, rb] = ranges();
+    if (!ra || !rb) return;
+    for (const [u, v] of drawn) {
+      if (u < ra[0] || u > ra[1] || v < rb[0] || v > rb[1]) {
+        throw new Error(`point (${u.toFixed(1)}, ${v.toFixed(1)}) mm is outside the workspace extents of the ${plane.value()} plane`);
+      }
+    }
+  }
+
+  function trajectoryPoints() {
+    checkDrawn();
+    const [a, b, c] = PLANES[plane.value()];
+    const rc = info.workspace[c];
+    const d = readNumber(depth, `${c}`, rc ? { min: rc[0], max: rc[1] } : {});
+    const step = Math.max(1, Math.ceil(drawn.length / 200));
+    return drawn.filter((_, i) => i % step === 0).map(([u, v]) => {
+      const p = [0, 0, 0];
+      p[AXIS[a]] = u;
+      p[AXIS[b]] = v;
+      p[AXIS[c]] = d;
+      return p;
+    });
+  }
+
+  async function setPressures() {
+    say(msgP, "");
+    let values;
+    try {
+      values = info.segments.map((s, i) => readNumber(numbers[i], `${s.name} pressure (kPa)`, { min: s.pmin, max: s.pmax }));
+    } catch (err) {
+      say(msgP, err.message);
+      return;
+    }
+    try {
+      await api.command("soft", "POST", "/soft/pressures", { pressures_kpa: values });
+      say(msgP, `set-points ${values.map((v) => v.toFixed(1)).join(" / ")} kPa sent`, "ok");
+    } catch (err) {
+      say(msgP, err.detail || err.message);
+    }
+  }
+
+  async function sendCc() {
+    say(msgC, "");
+    try {
+      const segments = info.segments.map((s, i) => ({
+        theta_deg: readNumber(cc[i].theta, `${s.name} θ`, { min: 0, max: 180 }),
+        phi_deg: readNumber(cc[i].phi, `${s.name} φ`, { min: -360, max: 360 }),
+        length_mm: readNumber(cc[i].length, `${s.name} L`, { min: 0, max: 1000 }),
+      }));
+      await api.command("soft", "POST", "/soft/cc", { segments });
+      say(msgC, "CC parameters sent", "ok");
+    } catch (err) {
+      say(msgC, err.detail || err.message);
+    }
+  }
+
+  async function sendTip() {
+    say(msgC, "");
+    try {
+      const [x, y, z] = tipIn.map((el, i) => readNumber(el, `tip ${"xyz"[i]} (mm)`));
+      const out = await api.command("soft", "POST", "/soft/tip", { x_mm: x, y_mm: y, z_mm: z });
+      say(msgC, `tip target sent${out && out.residual_mm !== undefined ? ` (IK residual ${fmt(out.residual_mm, 2)} mm)` : ""}`, "ok");
+    } catch (err) {
+      say(msgC, err.detail || err.message);
+    }
+  }
+
+  async function runTrajectory() {
+    say(msgT, "");
+    const body = { model: modelSel.value };
+    try {
+      if (shape.value() === "draw") body.points_mm = trajectoryPoints();
+      else body.shape = shape.value();
+    } catch (err) {
+      say(msgT, err.message);
+      return;
+    }
+    try {
+      const out = await api.command("soft", "POST", "/soft/run", body);
+      running = out.run_id;
+      trail = [];
+      errPlot.clear();
+      app.setOff(runBtn, true);
+      say(seqMsg, `run #${out.run_id} · ${body.model} · ${body.shape || `${body.points_mm.length} points`}`, "ok");
+      pollTimer = setTimeout(poll, 500);
+    } catch (err) {
+      say(msgT, err.detail || err.message);
+    }
+  }
+
+  async function poll() {
+    if (!running) return;
+    try {
+      const run = await api.get(`/runs/${running}`);
+      if (run.outcome === "running") {
+        pollTimer = setTimeout(poll, 500);
+        return;
+      }
+      say(seqMsg, `run #${run.id} ended: ${run.outcome}`, run.outcome === "completed" ? "ok" : "error");
+      running = null;
+      app.setOff(runBtn, false);
+    } catch {
+      pollTimer = setTimeout(poll, 1000);
+    }
+  }
+
+  async function stop() {
+    clearTimeout(pollTimer);
+    try {
+      await api.command("soft", "POST", "/soft/stop", {});
+      say(seqMsg, "stopped", "ok");
+    } catch (err) {
+      say(msgT, err.detail || err.message);
+    }
+    running = null;
+    app.setOff(runBtn, false);
+  }
+
+  function renderTendons(t) {
+    if (!t) return;
+    const rows = [];
+    const add = (name, vals, unit) => {
+      if (!Array.isArray(vals)) return;
+      rows.push(h("tr", {}, h("td", {}, name), ...vals.map((v) => h("td", { class: "n" }, fmt(v, 2))), h("td", { class: "hint" }, unit)));
+    };
+    if (Array.isArray(t)) add("command", t, "");
+    else {
+      for (const [k, v] of Object.entries(t)) {
+        const unit = k.endsWith("_mm") ? "mm" : k.endsWith("_deg") ? "deg" : k.endsWith("_kpa") ? "kPa" : "";
+        add(k.replace(/_(mm|deg|kpa)$/, ""), v, unit);
+      }
+    }
+    clear(tendonBox).append(h("table", { id: "tendon-table" }, h("tbody", {}, rows)));
+  }
+
+  let lastTendon = 0;
+  function onState(m) {
+    if (m.type !== "state") return;
+    const s = readSoft(m.state);
+    if (Number.isFinite(s.t_s)) {
+      pPlot.push(s.t_s, [...info.segments.map((_, i) => s.pressures[i]), ...info.segments.map((_, i) => s.setpoints[i])]);
+      if (Number.isFinite(s.error_mm)) errPlot.push(s.t_s, [s.error_mm]);
+    }
+    info.segments.forEach((seg, i) => {
+      live[`p${i}`].textContent = fmt(s.pressures[i], 2);
+      live[`s${i}`].textContent = fmt(s.setpoints[i], 2);
+    });
+    tip = s.tip;
+    target = s.target;
+    live.tip.textContent = tip ? tip.map((v) => fmt(v, 1)).join(", ") : "—";
+    live.err.textContent = fmt(s.error_mm, 2);
+    live.run.textContent = s.run_id ? `#${s.run_id}` : "none";
+    if (tip) {
+      const last = trail[trail.length - 1];
+      if (!last || Math.hypot(tip[0] - last[0], tip[1] - last[1], tip[2] - last[2]) > 0.2) trail.push(tip);
+      if (trail.length > 2000) trail.splice(0, trail.length - 2000);
+    }
+    const now = performance.now();
+    if (now - lastTendon > 250) {
+      lastTendon = now;
+      renderTendons(s.tendons);
+      redrawPlane();
+    }
+  }
+
+  return {
+    async mount(view) {
+      try {
+        info = await softInfo();
+      } catch (err) {
+        view.append(h("section", { class: "panel" }, h("h2", {}, "Soft arm"), h("p", { class: "msg error", role: "alert" },
+          `The soft arm is not available: ${err.detail || err.message}`)));
+        return;
+      }
+      msgP = h("div", { class: "msg", id: "soft-p-msg" });
+      msgT = h("div", { class: "msg", id: "soft-t-msg" });
+      msgC = h("div", { class: "msg", id: "soft-c-msg" });
+      seqMsg = h("div", { class: "msg", id: "soft-seq" });
+      const rowsP = info.segments.map((s, i) => {
+        const mid = ((s.pmin + s.pmax) / 2).toFixed(1);
+        const slider = h("input", { type: "range", min: s.pmin, max: s.pmax, step: 0.1, value: mid, id: `p-slider-${i}`,
+          "aria-label": `${s.name} pressure slider`, dataset: { cmd: "soft" } });
+        const num = h("input", { type: "number", min: s.pmin, max: s.pmax, step: 0.1, value: mid, id: `p-num-${i}`,
+          "aria-label": `${s.name} pressure (kPa)`, dataset: { cmd: "soft" } });
+        slider.addEventListener("input", () => { num.value = slider.value; num.classList.remove("invalid"); });
+        num.addEventListener("input", () => { if (Number.isFinite(Number(num.value))) slider.value = num.value; });
+        sliders.push(slider);
+        numbers.push(num);
+        return h("div", { class: "slider-row" }, h("label", {}, `${s.name} (kPa abs)`), slider, num,
+          h("span", { class: "limits" }, `${s.pmin}–${s.pmax}`));
+      });
+      live = {};
+      const liveRows = info.segments.flatMap((s, i) => [
+        h("dt", {}, `${s.name} measured / set (kPa)`),
+        h("dd", {}, live[`p${i}`] = h("span", { id: `p-meas-${i}` }, "—"), " / ", live[`s${i}`] = h("span", { id: `p-set-${i}` }, "—")),
+      ]);
+      tendonBox = h("div", { id: "tendons" }, h("p", { class: "hint" }, "waiting for the arm…"));
+      plane = segmented(Object.keys(PLANES).map((k) => ({ value: k, label: `${k} plane` })), "xz", () => { drawn = []; redrawPlane(); });
+      plane.el.id = "soft-plane";
+      shape = segmented([{ value: "draw", label: "Drawn" }, ...info.shapes.map((s) => ({ value: s, label: s }))], info.shapes[0] || "draw",
+        () => { if (shape.value() !== "draw") { drawn = []; redrawPlane(); } });
+      shape.el.id = "soft-shape";
+      modelSel = h("select", { id: "soft-model", "aria-label": "model" },
+        info.models.map((m) => h("option", { value: m }, { pure_nn: "pure NN", hybrid: "hybrid (CC + NN)", closed_loop: "closed loop" }[m] || m)));
+      depth = h("input", { type: "number", id: "soft-depth", step: 1, value: 0 });
+      const planeCanvas = h("canvas", { class: "plane", id: "soft-plane-canvas", "aria-label": "workspace plane; drag to draw a trajectory" });
+      const pCanvas = h("canvas", { class: "plot", id: "soft-pressure-plot" });
+      const eCanvas = h("canvas", { class: "plot", id: "soft-error-plot" });
+      runBtn = h("button", { type: "button", class: "primary", id: "soft-run", dataset: { cmd: "soft" }, onclick: runTrajectory }, "Run");
+      cc = info.segments.map((s, i) => ({
+        theta: h("input", { type: "number", step: 1, value: 0, "aria-label": `${s.name} theta`, id: `cc-theta-${i}` }),
+        phi: h("input", { type: "number", step: 5, value: 0, "aria-label": `${s.name} phi`, id: `cc-phi-${i}` }),
+        length: h("input", { type: "number", step: 1, value: "", "aria-label": `${s.name} length`, id: `cc-len-${i}` }),
+      }));
+      tipIn = ["x", "y", "z"].map((a) => h("input", { type: "number", step: 1, value: 0, "aria-label": `tip ${a} (mm)`, id: `tip-${a}` }));
+      view.append(
+        h("div", { class: "grid cols-2" },
+          h("section", { class: "panel stack" }, h("h2", {}, "Chamber pressures"),
+            ...rowsP,
+            h("div", { class: "row" }, h("button", { type: "button", class: "primary", id: "p-apply", dataset: { cmd: "soft" }, onclick: setPressures },
+              "Apply set-points"), h("span", { class: "hint" }, "absolute pressure; limits from the pressure loop's config")),
+            msgP,
+            h("h3", {}, "Measured (solid) vs set-point (dashed)"), pCanvas,
+            h("dl", { class: "kv" }, ...liveRows)),
+          h("section", { class: "panel stack" }, h("h2", {}, "Trajectory"),
+            h("div", { class: "row" }, plane.el, h("label", { class: "inline" }, h("span", {}, "z (mm)"), depth)),
+            planeCanvas,
+            h("fieldset", {}, h("legend", {}, "target"), shape.el),
+            h("div", { class: "row" }, h("label", { class: "inline" }, "model", modelSel), runBtn,
+              h("button", { type: "button", class: "stop", id: "soft-stop", dataset: { cmd: "soft" }, onclick: stop }, "Stop")),
+            seqMsg, msgT)),
+        h("div", { class: "grid cols-3", style: "margin-top:12px" },
+          h("section", { class: "panel" }, h("h3", {}, "Tip error (mm)"), eCanvas,
+            h("dl", { class: "kv" }, h("dt", {}, "tip (mm)"), live.tip = h("dd", { id: "soft-tip" }, "—"),
+              h("dt", {}, "error (mm)"), live.err = h("dd", { id: "soft-err" }, "—"),
+              h("dt", {}, "run"), live.run = h("dd", { id: "soft-runid" }, "none"))),
+          h("section", { class: "panel" }, h("h3", {}, "Tendon commands"), tendonBox),
+          h("section", { class: "panel stack" }, h("h3", {}, "Direct commands"),
+            h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "θ (deg)"), h("th", {}, "φ (deg)"), h("th", {}, "L (mm)"))),
+              h("tbody", {}, info.segments.map((s, i) => h("tr", {}, h("td", {}, s.name), h("td", {}, cc[i].theta), h("td", {}, cc[i].phi), h("td", {}, cc[i].length))))),
+            h("div", { class: "row" }, h("button", { type: "button", dataset: { cmd: "soft" }, onclick: sendCc }, "Send CC parameters")),
+            h("div", { class: "row" }, h("span", { class: "hint" }, "tip target (mm)"), ...tipIn,
+              h("button", { type: "button", dataset: { cmd: "soft" }, onclick: sendTip }, "Go (IK)")),
+            msgC)),
+        h("details", { class: "panel", style: "margin-top:12px", id: "soft-3d" }, h("summary", {}, "3D view (viser)"),
+          viserFrame(app.health, "viser 3D view of the soft arm", "soft-viser")),
+      );
+      const n = info.segments.length;
+      pPlot = new TimePlot(pCanvas, [...info.segments.map((s) => `${s.name}`), ...info.segments.map(() => "")], {
+        yLabel: "pressure (kPa)", windowS: 20,
+        colors: [...COLORS.slice(0, n), ...COLORS.slice(0, n)], dashes: [...Array(n).fill([]), ...Array(n).fill([5, 4])],
+      });
+      errPlot = new TimePlot(eCanvas, ["tip error"], { yLabel: "error (mm)", yMin0: true, windowS: 60 });
+      planePlot = new LinePlot(planeCanvas, { equal: true });
+      wireDrawing(planeCanvas);
+      const [, , c] = PLANES[plane.value()];
+      const rc = info.workspace[c];
+      if (rc) depth.value = ((rc[0] + rc[1]) / 2).toFixed(0);
+      redrawPlane();
+      offState = app.streams.soft.on(onState);
+    },
+    unmount() {
+      offState?.();
+      clearTimeout(pollTimer);
+      pPlot?.destroy();
+      errPlot?.destroy();
+      planePlot?.destroy();
+    },
+  };
+}

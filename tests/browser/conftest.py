@@ -1,0 +1,177 @@
+"""Browser tests: a real ``softmag serve`` on ephemeral ports, driven by Debian's chromium.
+
+The server runs as a subprocess on a temporary run store and config, with a known operator token
+(``SOFTMAG_OPERATOR_TOKEN``). One browser page is shared by the whole session (the console is a
+single-page app; the tests move between its pages by their hash), so the rigs' leases stay with
+one console. Every console error and uncaught page error is collected; each test asserts that it
+caused none. Screenshots go to ``artifacts/screenshots/``.
+
+Without ``/usr/bin/chromium`` the tests are skipped, except under ``CI=true`` where they fail.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+OPERATOR = "browser-test-operator-token"
+VIEWER = "browser-test-viewer-token"
+ROOT = Path(__file__).resolve().parents[2]
+SHOTS = ROOT / "artifacts" / "screenshots"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _need_chromium() -> None:
+    if Path(CHROMIUM).exists():
+        return
+    message = f"{CHROMIUM} is missing (apt-get install chromium); browser tests need it"
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(message, pytrace=False)
+    pytest.skip(message)
+
+
+class Server:
+    def __init__(self, base: str, viser_port: int, proc: subprocess.Popen, log: Path) -> None:
+        self.base = base
+        self.viser_port = viser_port
+        self.proc = proc
+        self.log = log
+        self.client = httpx.Client(
+            base_url=base, headers={"Authorization": f"Bearer {OPERATOR}"}, timeout=30
+        )
+
+    def api(self, method: str, path: str, **kw):
+        resp = self.client.request(method, f"/api{path}", **kw)
+        resp.raise_for_status()
+        return resp.json()
+
+    def log_tail(self, n: int = 4000) -> str:
+        try:
+            return self.log.read_text(errors="replace")[-n:]
+        except OSError:
+            return ""
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory) -> Server:
+    _need_chromium()
+    tmp = tmp_path_factory.mktemp("softmag-serve")
+    port, viser_port = _free_port(), _free_port()
+    config = tmp / "softmag.toml"
+    config.write_text(
+        "[server]\n"
+        f'store_path = "{(tmp / "runs.db").as_posix()}"\n'
+        'host = "127.0.0.1"\n'
+        'viser_host = "127.0.0.1"\n'
+    )
+    env = {
+        **os.environ,
+        "SOFTMAG_OPERATOR_TOKEN": OPERATOR,
+        "SOFTMAG_VIEWER_TOKEN": VIEWER,
+        "PYTHONUNBUFFERED": "1",
+    }
+    log = tmp / "serve.log"
+    cmd = [sys.executable, "-m", "server.cli", "serve", "--config", str(config)]
+    cmd += ["--port", str(port), "--viser-port", str(viser_port)]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(cmd, cwd=tmp, env=env, stdout=out, stderr=subprocess.STDOUT)
+    srv = Server(f"http://127.0.0.1:{port}", viser_port, proc, log)
+    deadline = time.monotonic() + 90
+    while True:
+        if proc.poll() is not None:
+            pytest.fail(f"softmag serve exited ({proc.returncode}):\n{srv.log_tail()}")
+        with contextlib.suppress(httpx.HTTPError):
+            if srv.client.get("/api/health").status_code == 200:
+                break
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"softmag serve did not answer within 90 s:\n{srv.log_tail()}")
+        time.sleep(0.25)
+    yield srv
+    srv.client.close()
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+class Console:
+    """The shared page, its collected errors, and helpers to move around the console."""
+
+    def __init__(self, page, server: Server) -> None:
+        self.page = page
+        self.server = server
+        self.errors: list[str] = []
+        page.on("console", self._console)
+        page.on("pageerror", lambda exc: self.errors.append(f"pageerror: {exc}"))
+
+    def _console(self, msg) -> None:
+        if msg.type == "error":
+            self.errors.append(f"console.error: {msg.text} @ {msg.location.get('url', '')}")
+
+    def goto(self, name: str) -> None:
+        self.page.evaluate("name => { window.location.hash = '#/' + name; }", name)
+        self.page.wait_for_function(
+            "name => document.getElementById('view').dataset.page === name.split('?')[0]", arg=name
+        )
+
+    def shot(self, name: str) -> None:
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=True)
+
+
+@pytest.fixture(scope="session")
+def browser(server):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="session")
+def session_console(browser, server) -> Console:
+    context = browser.new_context(viewport={"width": 1440, "height": 960})
+    context.set_default_timeout(20_000)
+    page = context.new_page()
+    console = Console(page, server)
+    page.goto(f"{server.base}/?token={OPERATOR}#/overview")
+    page.wait_for_function("document.getElementById('view').dataset.page === 'overview'")
+    yield console
+    context.close()
+
+
+@pytest.fixture
+def console(session_console: Console) -> Console:
+    """The shared console; the test fails if it caused any console or page error."""
+    start = len(session_console.errors)
+    yield session_console
+    new = session_console.errors[start:]
+    assert not new, "browser errors during the test:\n" + "\n".join(new)
