@@ -102,6 +102,8 @@ class DipoleModel:
         self._moments_t = np.ascontiguousarray(moments.T)
         self._minus_z = -positions[:, 2]
         self._planar_sources = bool(np.all(positions[:, 2] == 0) and np.all(moments[:, 2] == 0))
+        self._pos_c = positions[:, 0] + 1j * positions[:, 1]  # (k,) complex, fast path
+        self._mu_c = moments[:, 0] + 1j * moments[:, 1]
 
     @classmethod
     def ideal(cls, coils: Sequence[Coil], name: str = "dipole:ideal") -> DipoleModel:
@@ -162,8 +164,8 @@ class DipoleModel:
             3μ0/(4π r⁵) [(w·m) r_j + (w·r) m_j + (m·r) w_j − 5 (m·r)(w·r) r_j/r²].
         """
         if self._planar_sources:
-            r = xy.T[:, :, None] - self._positions_t[:2, None, :]  # (2, m, k)
-            return self._planar_sums(r, b_weight, g_weight[0], g_weight[1])
+            z = (xy[:, 0] + 1j * xy[:, 1])[:, None] - self._pos_c
+            return self._complex_sums(z, b_weight, complex(g_weight[0], g_weight[1]))
         mom = self._moments_t  # (3, k)
         r = np.empty((3, xy.shape[0], self.n_coils))  # components first: fewer, larger ops
         np.subtract(xy.T[:, :, None], self._positions_t[:2, None, :], out=r[:2])
@@ -214,35 +216,41 @@ class DipoleModel:
         if not self._planar_sources:
             xy = np.stack([position[0] + ux * offsets, position[1] + uy * offsets], axis=1)
             return self.weighted_planar_sums(xy, b_weight, (gx, gy))
-        # r = P + s u − source, as (component, voxel, coil)
-        r = np.multiply.outer(np.array([ux, uy]), offsets)[:, :, None]
-        r = r + (np.asarray(position, dtype=float)[:, None] - self._positions_t[:2])[:, None, :]
-        return self._planar_sums(r, b_weight, gx, gy)
+        # positions as complex numbers x + iy: voxel − source, (voxel, coil)
+        z = (offsets * complex(ux, uy))[:, None]
+        z = z + (complex(position[0], position[1]) - self._pos_c)
+        return self._complex_sums(z, b_weight, complex(gx, gy))
 
-    def _planar_sums(self, r: np.ndarray, b_weight: float, gx: float, gy: float) -> np.ndarray:
-        """Weighted sums for dipoles in the plane with in-plane moments; r (2, m, k), m.
+    def _complex_sums(self, z: np.ndarray, b_weight: float, w: complex) -> np.ndarray:
+        """Weighted sums for dipoles and moments in the plane, in complex notation.
 
-        With A = μ0/(4π r⁵): Σ B_j = 3 Σ A (m·r) r_j − m_j Σ c, c = μ0/(4π r³), and
-        Σ F_j = 3 [Σ A (w·m − 5 (m·r)(w·r)/r²) r_j + m_j Σ A (w·r) + w_j Σ A (m·r)].
+        With z = x + iy the offset from a dipole μ = m_x + i m_y and K = μ0/(4π), the field is
+        B_x + iB_y = (K/2)(μ/|z|³ + 3 μ̄ z²/|z|⁵), and the force on a moment w, F = ∇(w·B)
+        (Wirtinger derivative 2∂/∂z̄ of Re(w̄ B)), is
+        F_x + iF_y = −(3K/4)[2 Re(w̄μ) z/|z|⁵ + wμ z̄/|z|⁵ + 5 w̄μ̄ z³/|z|⁷].
+
+        Parameters
+        ----------
+        z : ndarray, shape (m, k), complex
+            Point minus source position, m.
         """
-        q = 1.0 / (r[0] * r[0] + r[1] * r[1])
-        c = np.sqrt(q)
-        c *= q
-        c *= MU0_OVER_4PI
-        a = c * q
-        mom = self._moments_t[:2]  # (2, k)
-        mr = r[0] * mom[0]
-        mr += r[1] * mom[1]
-        wr = gx * r[0]
-        wr += gy * r[1]
-        x = np.empty((2, *q.shape))
-        np.multiply(a, mr, out=x[0])
-        x[1] = (gx * mom[0] + gy * mom[1]) - 5.0 * mr * wr * q
-        x[1] *= a
-        p = np.einsum("smk,jmk->sjk", x, r)  # (2 sums, 2 components, k)
-        sums = np.stack([c.sum(axis=0), (a * wr).sum(axis=0), x[0].sum(axis=0)])
+        mu = self._mu_c
+        inv2 = 1.0 / (z.real * z.real + z.imag * z.imag)
+        i3 = np.sqrt(inv2) * inv2
+        i5 = i3 * inv2
+        z2 = z * z
+        b = (mu * i3 + (3.0 * mu.conjugate()) * (z2 * i5)).sum(axis=0)
+        zi5 = z * i5
+        wc = w.conjugate()
+        f = (2.0 * (wc * mu).real) * zi5
+        f += (w * mu) * zi5.conjugate()
+        f += (5.0 * wc * mu.conjugate()) * (z2 * zi5 * inv2)
+        f = f.sum(axis=0)
         out = np.empty((4, self.n_coils))
-        out[0:2] = b_weight * (3.0 * p[0] - mom * sums[0])
-        out[2] = 3.0 * (p[1, 0] + mom[0] * sums[1] + gx * sums[2])
-        out[3] = 3.0 * (p[1, 1] + mom[1] * sums[1] + gy * sums[2])
+        kb = 0.5 * MU0_OVER_4PI * b_weight
+        out[0] = kb * b.real
+        out[1] = kb * b.imag
+        kf = -0.75 * MU0_OVER_4PI
+        out[2] = kf * f.real
+        out[3] = kf * f.imag
         return out

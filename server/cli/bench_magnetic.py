@@ -29,9 +29,14 @@ GOAL_US = 20.0
 
 
 def _per_call(fn: Callable[[], object], repeat: int, number: int) -> tuple[float, float]:
-    """(best, median) seconds per call over ``repeat`` runs of ``number`` calls."""
+    """(best, median) CPU seconds per call over ``repeat`` runs of ``number`` calls.
+
+    CPU time of this process (not wall time), so that other jobs on a shared machine do not
+    inflate the figure; on an idle machine the two agree.
+    """
     fn()  # warm up
-    runs = np.array(timeit.repeat(fn, number=number, repeat=repeat)) / number
+    runs = timeit.repeat(fn, number=number, repeat=repeat, timer=time.process_time)
+    runs = np.array(runs) / number
     return float(runs.min()), float(np.median(runs))
 
 
@@ -118,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     }
     f, d, e = results["fea"], results["dipole"], results["exact"]
     lines = [
-        "α_{B,F} 4×4, 6 voxels, per call (best of runs; goal ≤ 20 µs):",
+        "α_{B,F} 4×4, 6 voxels, per call (CPU time, best of runs; goal ≤ 20 µs):",
         f"  FEA table : {f['alpha_us']:7.1f} µs (median {f['alpha_median_us']:.1f}; batched path "
         f"{f['batched_path_us']:.1f} µs)   paper 1.44 ms → {f['speedup_vs_paper']:.0f}× faster",
         f"  dipole    : {d['alpha_us']:7.1f} µs (median {d['alpha_median_us']:.1f}; batched path "

@@ -79,9 +79,10 @@ def run(args: argparse.Namespace) -> int:
         "goal_seconds": 60.0,
         "source": meta["source"],
     }
+    goal = "" if args.from_comsol else " (goal < 60 s)"
     text = (
         f"table {nx} × {ny} nodes at {table.pitch * 1e3:g} mm, {table.n_coils} coils, "
-        f"{seconds:.1f} s (goal < 60 s)\nsaved {path}"
+        f"{seconds:.1f} s{goal}\nsaved {path}"
     )
     emit(result, as_json=args.json, text=text)
     return 0
