@@ -107,13 +107,18 @@ def sheet_kernel(
         ``(b_rho, b_z, db_rho_dz, db_z_dz)``: the field per unit sheet current density, T/(A/m),
         and its z-derivatives, T/(A/m)/m.
     """
-    inv_radius = 1.0 / radius
-    r = rho * inv_radius
+    inv_radius = 1.0 / np.asarray(radius, dtype=float)
+    return _sheet_kernel(rho * inv_radius, z * inv_radius, half_length * inv_radius, inv_radius)
+
+
+def _sheet_kernel(
+    r: np.ndarray, zn: np.ndarray, z0: np.ndarray, inv_radius: np.ndarray
+) -> np.ndarray:
+    """:func:`sheet_kernel` on lengths already divided by the sheet radius (broadcast shapes)."""
+    r, zn, z0, inv_radius = np.broadcast_arrays(r, zn, z0, inv_radius)
     dpr = 1.0 + r
     dmr = 1.0 - r
-    z0 = half_length * inv_radius
-    zn = z * inv_radius
-    ze = np.empty((2, r.shape[0]))  # the two ends
+    ze = np.empty((2, *r.shape))  # the two ends
     np.add(zn, z0, out=ze[0])
     np.subtract(zn, z0, out=ze[1])
     ze2 = ze * ze
@@ -171,13 +176,13 @@ def sheet_kernel(
         pp += g
         em = em + qc
     out = (0.5 * np.pi) * (ss + cc * em) / (em * (em + pp))  # (4, 2, m)
-    result = np.empty((4, r.shape[0]))
+    result = np.empty((4, *r.shape))
     # sheet: B = μ0 K × (unit-polarisation cylinder field of Derby & Olbert)
     inv_sq = (MU0 / np.pi) / sq
     result[0] = out[0, 0] * inv_sq[0] - out[0, 1] * inv_sq[1]
     result[1] = (ze[0] * out[1, 0] * inv_sq[0] - ze[1] * out[1, 1] * inv_sq[1]) / dpr
     # ring H per ampere is pf·cel with pf = 1/(4π a √x0 q²); dB/dz = μ0 (H(z+h) − H(z−h))
-    pf = (MU0 / (4.0 * np.pi)) / (radius * sq * q2)
+    pf = (MU0 / (4.0 * np.pi)) * inv_radius / (sq * q2)
     result[2] = pf[0] * out[2, 0] - pf[1] * out[2, 1]
     result[3] = pf[1] * out[3, 1] - pf[0] * out[3, 0]
     return result
@@ -227,6 +232,8 @@ class ExactCoilModel:
         self._nodes = np.stack(nodes)  # (k, q)
         self._weights = np.stack(weights)  # (k, q)
         self._half = np.stack(half)  # (k, q)
+        self._inv_nodes = 1.0 / self._nodes
+        self._z0 = self._half * self._inv_nodes
         self._rho_eps = 1e-12 * np.asarray(scale)  # (k,) below this we are on the axis
 
     def _local(self, points: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -238,13 +245,8 @@ class ExactCoilModel:
 
     def _integrate(self, rho: np.ndarray, z: np.ndarray) -> np.ndarray:
         """(b_rho, b_z, db_rho_dz, db_z_dz) per unit current, shape (4, n, k)."""
-        n, k = rho.shape
-        shape = (n, k, self.n_radial)
-        rr = np.broadcast_to(rho[..., None], shape).ravel()
-        zz = np.broadcast_to(z[..., None], shape).ravel()
-        radius = np.broadcast_to(self._nodes, shape).ravel()
-        half = np.broadcast_to(self._half, shape).ravel()
-        parts = sheet_kernel(rr, zz, radius, half).reshape(4, *shape)
+        inv = self._inv_nodes
+        parts = _sheet_kernel(rho[..., None] * inv, z[..., None] * inv, self._z0, inv)
         return np.einsum("cnkq,kq->cnk", parts, self._weights)
 
     def field_cylindrical(self, points: np.ndarray) -> tuple[np.ndarray, ...]:
