@@ -122,6 +122,9 @@ def actuation_matrix(
 class ActuationEvaluator:
     """α_{B,F} for one model and one needle, with the voxel geometry precomputed (control loop).
 
+    Models that offer ``voxel_rows`` (the table and the dipole) hand back a prepared evaluator
+    with its own scratch buffers: one ActuationEvaluator per thread.
+
     Parameters
     ----------
     model : FieldModel
@@ -140,9 +143,12 @@ class ActuationEvaluator:
         self.length = float(length)
         self.voxels = int(voxels)
         self._offsets = voxel_offsets(length, voxels)
-        self._b_weight = 1.0 / self.voxels
-        self._fast = getattr(model, "voxel_sums", None)
-        self._g_scale = self.moment / self.voxels
+        prepare = getattr(model, "voxel_rows", None)
+        self._fast = (
+            None
+            if prepare is None
+            else prepare(self._offsets, 1.0 / self.voxels, self.moment / self.voxels)
+        )
 
     def __call__(self, position: np.ndarray, heading: float) -> np.ndarray:
         """α (4, n_coils) at ``position`` (2,) m, ``heading`` rad (as :func:`actuation_matrix`)."""
@@ -150,14 +156,7 @@ class ActuationEvaluator:
             return actuation_matrix(
                 self.model, position, heading, self.moment, self.length, self.voxels
             )
-        return self._fast(
-            position,
-            math.cos(heading),
-            math.sin(heading),
-            self._offsets,
-            self._b_weight,
-            self._g_scale,
-        )
+        return self._fast(position, math.cos(heading), math.sin(heading))
 
 
 @dataclass(frozen=True)

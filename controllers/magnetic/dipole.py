@@ -15,7 +15,7 @@ Presets: "ideal" puts m = N·π⟨r²⟩ (the coil's exact far-field moment) at 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -104,6 +104,8 @@ class DipoleModel:
         self._planar_sources = bool(np.all(positions[:, 2] == 0) and np.all(moments[:, 2] == 0))
         self._pos_c = positions[:, 0] + 1j * positions[:, 1]  # (k,) complex, fast path
         self._mu_c = moments[:, 0] + 1j * moments[:, 1]
+        self._mu_conj = self._mu_c.conjugate()
+        self._mu3_conj = 3.0 * self._mu_conj
 
     @classmethod
     def ideal(cls, coils: Sequence[Coil], name: str = "dipole:ideal") -> DipoleModel:
@@ -190,36 +192,44 @@ class DipoleModel:
         )
         return out
 
-    def voxel_sums(
-        self,
-        position: np.ndarray,
-        ux: float,
-        uy: float,
-        offsets: np.ndarray,
-        b_weight: float,
-        g_scale: float,
-    ) -> np.ndarray:
-        """:meth:`weighted_planar_sums` at voxels P + s_k u, g_weight = g_scale · u (control loop).
+    def voxel_rows(
+        self, offsets: np.ndarray, b_weight: float, g_scale: float
+    ) -> Callable[[np.ndarray, float, float], np.ndarray]:
+        """A prepared α evaluator for voxels at P + s_k u (the control loop's fast path).
 
         Parameters
         ----------
-        position : ndarray, shape (2,)
-            Needle centre P, m.
-        ux, uy : float
-            Unit heading vector u.
         offsets : ndarray, shape (v,)
-            Voxel offsets s_k along u, m.
-        b_weight, g_scale : float
-            Field weight and moment per voxel.
+            Voxel offsets s_k along the heading, m.
+        b_weight : float
+            Weight of each voxel's field (1/v: the average).
+        g_scale : float
+            Moment of each voxel, A·m² (the gradient is contracted with g_scale · u).
+
+        Returns
+        -------
+        callable
+            ``rows(position (2,) m, ux, uy) -> (4, n_coils)``: the weighted sums of
+            :meth:`weighted_planar_sums` for those voxels, with g_weight = g_scale · u.
         """
-        gx, gy = g_scale * ux, g_scale * uy
+        offsets = np.asarray(offsets, dtype=float)
         if not self._planar_sources:
-            xy = np.stack([position[0] + ux * offsets, position[1] + uy * offsets], axis=1)
-            return self.weighted_planar_sums(xy, b_weight, (gx, gy))
-        # positions as complex numbers x + iy: voxel − source, (voxel, coil)
-        z = (offsets * complex(ux, uy))[:, None]
-        z = z + (complex(position[0], position[1]) - self._pos_c)
-        return self._complex_sums(z, b_weight, complex(gx, gy))
+
+            def general(position: np.ndarray, ux: float, uy: float) -> np.ndarray:
+                xy = np.stack([position[0] + ux * offsets, position[1] + uy * offsets], axis=1)
+                return self.weighted_planar_sums(xy, b_weight, (g_scale * ux, g_scale * uy))
+
+            return general
+        off = offsets[:, None]
+        sources = self._pos_c
+
+        def planar(position: np.ndarray, ux: float, uy: float) -> np.ndarray:
+            # positions as complex numbers x + iy: voxel − source, (voxel, coil)
+            z = off * complex(ux, uy)
+            z = z + (complex(position[0], position[1]) - sources)
+            return self._complex_sums(z, b_weight, complex(g_scale * ux, g_scale * uy))
+
+        return planar
 
     def _complex_sums(self, z: np.ndarray, b_weight: float, w: complex) -> np.ndarray:
         """Weighted sums for dipoles and moments in the plane, in complex notation.
@@ -235,17 +245,25 @@ class DipoleModel:
             Point minus source position, m.
         """
         mu = self._mu_c
-        inv2 = 1.0 / (z.real * z.real + z.imag * z.imag)
-        i3 = np.sqrt(inv2) * inv2
+        r = np.abs(z)
+        inv2 = 1.0 / (r * r)
+        i3 = inv2 / r
         i5 = i3 * inv2
-        z2 = z * z
-        b = (mu * i3 + (3.0 * mu.conjugate()) * (z2 * i5)).sum(axis=0)
-        zi5 = z * i5
+        # per-coil sums over the points: Σ 1/|z|³, Σ z²/|z|⁵, Σ z/|z|⁵, Σ z³/|z|⁷
+        terms = np.empty((4, *z.shape), dtype=complex)
+        terms[0] = i3
+        np.multiply(z, i5, out=terms[2])
+        np.multiply(z, terms[2], out=terms[1])
+        np.multiply(terms[1], z, out=terms[3])
+        terms[3] *= inv2
+        s = terms.sum(axis=1)  # (4, k)
+        b = mu * s[0] + self._mu3_conj * s[1]
         wc = w.conjugate()
-        f = (2.0 * (wc * mu).real) * zi5
-        f += (w * mu) * zi5.conjugate()
-        f += (5.0 * wc * mu.conjugate()) * (z2 * zi5 * inv2)
-        f = f.sum(axis=0)
+        f = (
+            (2.0 * (wc * mu).real) * s[2]
+            + (w * mu) * s[2].conjugate()
+            + (5.0 * wc) * (self._mu_conj * s[3])
+        )
         out = np.empty((4, self.n_coils))
         kb = 0.5 * MU0_OVER_4PI * b_weight
         out[0] = kb * b.real

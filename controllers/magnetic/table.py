@@ -21,6 +21,8 @@ Points off the plane (z ≠ 0) are refused.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from controllers.magnetic.fields import check_points
@@ -230,44 +232,63 @@ class TableModel:
         f -= self._origin_f[:, None]
         return self._grid_sums(f, b_weight, g_weight[0], g_weight[1], clamp=True)
 
-    def voxel_sums(
-        self,
-        position: np.ndarray,
-        ux: float,
-        uy: float,
-        offsets: np.ndarray,
-        b_weight: float,
-        g_scale: float,
-    ) -> np.ndarray:
-        """:meth:`weighted_planar_sums` at voxels P + s_k u, g_weight = g_scale · u (control loop).
+    def voxel_rows(
+        self, offsets: np.ndarray, b_weight: float, g_scale: float
+    ) -> Callable[[np.ndarray, float, float], np.ndarray]:
+        """A prepared α evaluator for voxels at P + s_k u (the control loop's fast path).
 
         Parameters
         ----------
-        position : ndarray, shape (2,)
-            Needle centre P, m.
-        ux, uy : float
-            Unit heading vector u.
         offsets : ndarray, shape (v,)
-            Voxel offsets s_k along u, m.
-        b_weight, g_scale : float
-            Field weight and moment per voxel.
+            Voxel offsets s_k along the heading, m.
+        b_weight : float
+            Weight of each voxel's field (1/v: the average).
+        g_scale : float
+            Moment of each voxel, A·m² (the gradient is contracted with g_scale · u).
+
+        Returns
+        -------
+        callable
+            ``rows(position (2,) m, ux, uy) -> (4, n_coils)``: the weighted sums of
+            :meth:`weighted_planar_sums` for those voxels, with g_weight = g_scale · u.
         """
         h = self._inv_pitch
-        px = (float(position[0]) * h) - self._origin_f[0]
-        py = (float(position[1]) * h) - self._origin_f[1]
-        s0, s1 = float(offsets[0]) * h, float(offsets[-1]) * h
-        # voxels lie on a segment: its two ends decide whether any voxel needs clamping
-        xs = (px + ux * s0, px + ux * s1)
-        ys = (py + uy * s0, py + uy * s1)
-        inside = (
-            min(xs) >= 0.0
-            and min(ys) >= 0.0
-            and max(xs) < self._last_f[0] + 1.0
-            and max(ys) < self._last_f[1] + 1.0
-        )
-        f = (offsets * h) * np.array([[ux], [uy]])
-        f += np.array([[px], [py]])
-        return self._grid_sums(f, b_weight, g_scale * ux, g_scale * uy, clamp=not inside)
+        off = np.asarray(offsets, dtype=float) * h  # grid units
+        s0, s1 = float(off.min()), float(off.max())
+        ox, oy = float(self._origin_f[0]), float(self._origin_f[1])
+        hi_x, hi_y = float(self._last_f[0]) + 1.0, float(self._last_f[1]) + 1.0
+        stride = np.array([1.0, float(self._nx)])
+        corner = self._corner[:, None]
+        planar = self._planar
+        k = self.n_coils
+        combine = np.zeros((4, 6))
+        combine[0, 0] = combine[1, 1] = b_weight
+        m = len(off)
+        f = np.empty((2, m))
+        nodes = np.empty((2, 2, m))  # [node 0|1, axis x|y, voxel]
+        fl = np.empty((2, m))
+
+        def rows(position: np.ndarray, ux: float, uy: float) -> np.ndarray:
+            px = float(position[0]) * h - ox
+            py = float(position[1]) * h - oy
+            np.multiply(off, ux, out=f[0])
+            np.multiply(off, uy, out=f[1])
+            f[0] += px
+            f[1] += py
+            # the voxels lie on a segment: its ends decide whether any needs clamping
+            xa, xb, ya, yb = px + ux * s0, px + ux * s1, py + uy * s0, py + uy * s1
+            if min(xa, xb, ya, yb) < 0.0 or max(xa, xb) >= hi_x or max(ya, yb) >= hi_y:
+                return self._grid_sums(f, b_weight, g_scale * ux, g_scale * uy, clamp=True)
+            np.modf(f, out=(nodes[1], fl))
+            np.subtract(1.0, nodes[1], out=nodes[0])
+            w = nodes[:, None, 1, :] * nodes[None, :, 0, :]  # (iy, ix, voxel)
+            idx = (stride @ fl).astype(np.intp) + corner  # (corner, voxel), matching w
+            sums = (w.reshape(-1) @ planar.take(idx.reshape(-1), axis=0)).reshape(6, k)
+            combine[2, 2] = combine[3, 3] = g_scale * ux
+            combine[2, 4] = combine[3, 5] = g_scale * uy
+            return combine @ sums
+
+        return rows
 
     def _grid_sums(
         self, f: np.ndarray, b_weight: float, gx: float, gy: float, *, clamp: bool
