@@ -202,14 +202,15 @@ class ExactCoilModel:
     coils : sequence of Coil
         The coils, in current order.
     n_radial : int
-        Gauss–Legendre nodes over each winding's radial extent. The default (16) keeps the
-        relative error below 1e-6 of the local field everywhere in the 85 mm dish for the paper's
-        coils (tests/magnetic/test_exact.py refines it); 8 nodes still give ~1e-4.
+        Gauss–Legendre nodes over each winding's radial extent. The default (8, as
+        ``magnetic.exact.radial_nodes``) keeps the relative error below 1e-6 of the local field
+        everywhere in the 85 mm dish for the paper's coils (≈3e-7; tests/magnetic/test_exact.py
+        refines it); 6 nodes give ≈1e-5, 16 nodes ≈1e-12.
     name : str
         Model name.
     """
 
-    def __init__(self, coils: Sequence[Coil], n_radial: int = 16, name: str = "exact") -> None:
+    def __init__(self, coils: Sequence[Coil], n_radial: int = 8, name: str = "exact") -> None:
         coils = tuple(coils)
         if not coils:
             raise ValueError("ExactCoilModel needs at least one coil")

@@ -7,6 +7,8 @@ import json
 import pytest
 
 from server.cli import main
+from server.config import load_config
+from server.magnetic_models import build_table, save_table
 
 
 @pytest.fixture(scope="module")
@@ -19,6 +21,9 @@ def small(tmp_path_factory):
         "[magnetic.singularity]\npitch = 0.01\nheading_step_deg = 45.0\n"
         "[magnetic.compare]\npitch = 0.01\n"
     )
+    # every test starts from a built table (the build command itself is checked below)
+    tree = load_config(config, environ={})
+    save_table(table, *build_table(tree))
     return folder, config, table
 
 
