@@ -6,7 +6,8 @@ Orientation is open loop (eq. 10): the desired field points along the desired he
 ``B_des = |B_des| (cos θ_des, sin θ_des)`` — with θ measured from +x counter-clockwise, which is the
 paper's printed ``(sin θ, cos θ)`` for θ measured from +y; the needle's moment aligns with B.
 Currents: the model's actuation matrix α_{B,F} (eq. 9, summed over voxels, eq. 18) at the
-*measured* pose, solved for (B_des, F_des) under the current limits (eq. 10).
+*measured* pose, solved for (B_des, F_des) under the current limits (eq. 10); when the limits bind,
+the force is scaled back before the field (:meth:`PoseController.allocate`).
 
 Duties: the drivers take voltages, not currents. :class:`DutyRegulator` turns current set-points
 into signed duties by feed-forward through the coil's nominal resistance (``v = R i``) plus an
@@ -24,7 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from controllers.magnetic.actuation import ActuationEvaluator, CurrentLimits, solve_currents
+from controllers.magnetic.actuation import (
+    ActuationEvaluator,
+    CurrentLimits,
+    CurrentSolution,
+    apply_limits,
+)
 from controllers.pid import PID, PIDGains
 
 
@@ -114,9 +120,52 @@ class PoseController:
             self._evaluators[id(model)] = entry
         return entry[1](np.asarray(measured_xy, float), float(measured_heading))
 
-    def allocate(self, a: np.ndarray, field_des: np.ndarray, force_des: np.ndarray) -> Any:
-        """Currents for (B_des, F_des) under the limits (eq. 10): a ``CurrentSolution``."""
-        return solve_currents(a, field_des, force_des, self.params.limits)
+    def allocate(
+        self, a: np.ndarray, field_des: np.ndarray, force_des: np.ndarray
+    ) -> CurrentSolution:
+        """Currents for (B_des, F_des) under the limits (eq. 10), the field served first.
+
+        The exact solve of eq. 10 is split by linearity into the currents for the field alone and
+        those for the force alone, ``i = i_B + s·i_F``. When the request exceeds a limit, the force
+        part is scaled back first (largest ``s`` in [0, 1] that fits, by bisection on the convex
+        limits): orientation is open loop and rests on the field alone, while the position PID
+        recovers a force shortfall by itself. Only if the field alone does not fit are all currents
+        scaled uniformly (``apply_limits``). ``saturated`` is true when either happened.
+        """
+        a = np.asarray(a, float)
+        limits = self.params.limits
+        if a.shape[1] == a.shape[0]:
+            try:
+                inv = np.linalg.inv(a)
+            except np.linalg.LinAlgError:
+                inv = np.linalg.pinv(a)
+        else:
+            inv = np.linalg.pinv(a)
+        zeros = np.zeros(2)
+        i_b = inv @ np.concatenate([field_des, zeros])
+        i_f = inv @ np.concatenate([zeros, force_des])
+
+        def fits(i: np.ndarray) -> bool:
+            mag = np.abs(i)
+            return bool(mag.max() <= limits.per_coil and mag.sum() <= limits.supply)
+
+        share = 1.0
+        if not fits(i_b + i_f):
+            lo, hi = 0.0, 1.0
+            if fits(i_b):
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if fits(i_b + mid * i_f) else (lo, mid)
+            share = lo
+        currents, scale = apply_limits(i_b + share * i_f, limits)
+        requested = np.concatenate([field_des, force_des])
+        return CurrentSolution(
+            currents=currents,
+            saturated=bool(share < 1.0 or scale < 1.0),
+            requested=requested,
+            achieved=a @ currents,
+            scale=float(scale),
+        )
 
     def step(
         self,

@@ -83,3 +83,18 @@ def test_missed_frames_de_energise_the_coils_and_latch_until_reset(config, model
     loop.reset()
     s = loop.cycle()
     assert not s.fault and s.duties.any()
+
+
+def test_the_same_loop_runs_in_real_time_on_the_wall_clock(config, models):
+    from server.clock import WallClock
+
+    clock = WallClock()
+    devices = sim_magnetic_devices(config, 0, clock, (np.array([0.0, 0.01]), np.pi / 4))
+    loop = MagneticLoop(devices, controller_from_config(config, "fea"), models["fea"], config)
+    loop.set_target(np.array([0.0, 0.01, np.pi / 4]))
+    samples = [loop.cycle() for _ in range(8)]
+    loop.stop()
+    frames = np.array([s.frame for s in samples])
+    assert all(s.found for s in samples)
+    assert np.all(np.diff(frames) >= 1)  # frames arrive in order (a slow cycle may skip one)
+    assert samples[-1].t == pytest.approx((frames[-1] - frames[0]) / 20.0, abs=1e-9)
