@@ -214,7 +214,15 @@ def fea_model(config: Mapping[str, Any], *, progress: bool = True) -> TableModel
     path = default_table_path(config)
     curl_free = bool(mag["table"]["curl_free"])
     if path.exists():
-        return load_table(path, curl_free=curl_free)[0]
+        table, meta = load_table(path, curl_free=curl_free)
+        expected = table_key(config, table.x, table.y)
+        if meta.get("key") not in (None, expected) and progress:
+            print(
+                f"softmag: warning: {path} was built for other coils or exact-model settings "
+                f"than the configured ones (key {meta.get('key')} != {expected})",
+                file=sys.stderr,
+            )
+        return table
     if str(mag["table"].get("path", "")):
         raise FieldMapError(f"magnetic.table.path names a missing file: {path}")
     if progress:
