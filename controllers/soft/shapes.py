@@ -8,17 +8,21 @@ repeated at the end. :func:`place` puts 2D or 3D path points into the arm's base
 horizontally — ``server/rigs/soft.py``).
 
 Orientation targets. The networks take a full pose (x, y, z, yaw, pitch, roll), while the paper's
-paths are positions only. :func:`target_poses` completes each point with the orientation the CC
-model gives at the configuration reaching that position: a position-only CC inverse kinematics
-started from one fixed home configuration for every point (so the orientation is a smooth,
-deterministic function of position and lies on the CC pose manifold the dataset was drawn from).
+paths are positions only. :func:`orientations_from_samples` completes each point with the
+orientation the arm itself showed near that position in the learning dataset: a Gaussian-kernel
+weighted chordal mean of the measured tip rotations of the samples around the point (bandwidth
+h, m), projected back onto SO(3). This keeps every target pose inside the distribution the
+networks were trained on — the arm has six inputs for six pose coordinates, so not every
+orientation is reachable at a given position, and a CC-model orientation would be off by the
+arm's gravity droop — and it is a smooth function of position. Its support (the kernel's
+effective number of samples) says how well the data cover each target point.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
+
+from controllers.soft.pose import euler_zyx_from_matrix, matrix_from_euler_zyx
 
 
 def _check_count(n: int) -> int:
@@ -194,33 +198,52 @@ def place(points: np.ndarray, centre: np.ndarray, u_axis: np.ndarray, v_axis: np
     return centre + points @ basis
 
 
-def target_poses(
+def orientations_from_samples(
     positions: np.ndarray,
-    position_ik: Callable[[np.ndarray], np.ndarray],
-    forward_pose: Callable[[np.ndarray], np.ndarray],
+    sample_poses: np.ndarray,
+    bandwidth: float,
+    chunk: int = 256,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Complete target positions with the CC orientation (module docstring).
+    """Target orientations from measured samples (module docstring).
 
     Parameters
     ----------
     positions : ndarray, shape (n, 3)
         Target tip positions, base frame, m.
-    position_ik : callable
-        ``(n, 3) -> q (n, 6)``: a position-only CC inverse kinematics, one fixed start for all.
-    forward_pose : callable
-        ``q (n, 6) -> pose (n, 6)`` (x, y, z, yaw, pitch, roll), the CC forward kinematics.
+    sample_poses : ndarray, shape (m, 6)
+        Measured poses (x, y, z, yaw, pitch, roll) of the dataset, m and rad.
+    bandwidth : float
+        Gaussian kernel width h, m: weights exp(−‖p − p_j‖² / 2h²).
+    chunk : int
+        Target points per vectorised block (bounds memory to chunk × m).
 
     Returns
     -------
-    poses : ndarray, shape (n, 6)
-        Target positions with the CC orientation at the solved configuration, m and rad.
-    q : ndarray, shape (n, 6)
-        The CC configurations found.
+    euler : ndarray, shape (n, 3)
+        (yaw, pitch, roll) of the weighted chordal mean rotation, rad.
+    support : ndarray, shape (n,)
+        Effective number of samples, (Σw)² / Σw².
     """
     positions = np.asarray(positions, dtype=float)
+    sample_poses = np.asarray(sample_poses, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 3:
         raise ValueError(f"positions must have shape (n, 3), got {positions.shape}")
-    q = np.asarray(position_ik(positions), dtype=float)
-    poses = np.asarray(forward_pose(q), dtype=float).copy()
-    poses[:, :3] = positions
-    return poses, q
+    if sample_poses.ndim != 2 or sample_poses.shape[1] != 6 or len(sample_poses) == 0:
+        raise ValueError(f"sample_poses must have shape (m >= 1, 6), got {sample_poses.shape}")
+    h = _check_positive("bandwidth", bandwidth)
+    rotations = matrix_from_euler_zyx(sample_poses[:, 3:]).reshape(-1, 9)
+    euler = np.empty((len(positions), 3))
+    support = np.empty(len(positions))
+    for start in range(0, len(positions), chunk):
+        block = positions[start : start + chunk]
+        d2 = np.sum((block[:, None, :] - sample_poses[None, :, :3]) ** 2, axis=-1)
+        # subtract each row's nearest distance before exponentiating: same weights up to a
+        # factor, no underflow to all-zero rows far from the data
+        w = np.exp(-(d2 - d2.min(axis=1, keepdims=True)) / (2 * h * h))
+        support[start : start + chunk] = w.sum(axis=1) ** 2 / np.sum(w * w, axis=1)
+        mean = (w @ rotations).reshape(-1, 3, 3)
+        u, _, vt = np.linalg.svd(mean)
+        fix = np.ones((len(block), 3))
+        fix[:, 2] = np.sign(np.linalg.det(u @ vt))
+        euler[start : start + chunk] = euler_zyx_from_matrix((u * fix[:, None, :]) @ vt)
+    return euler, support

@@ -57,6 +57,10 @@ class TrainingConfig:
         Epochs without improvement before the step size is halved (0 disables).
     seed : int
         Seed of the split, initialisation and minibatch order.
+    threads : int
+        Torch intra-op threads while training (0: leave torch's setting). On a shared 2-core
+        machine one thread is several times faster than two (no contention between the BLAS
+        threads and the other processes).
     """
 
     hidden: tuple[int, ...]
@@ -69,6 +73,7 @@ class TrainingConfig:
     min_delta: float
     lr_decay_patience: int
     seed: int
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
@@ -77,6 +82,8 @@ class TrainingConfig:
             raise ValueError(
                 f"validation_fraction must be in (0, 1), got {self.validation_fraction}"
             )
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
         if self.learning_rate <= 0 or self.weight_decay < 0 or self.min_delta < 0:
             raise ValueError("learning_rate must be > 0, weight_decay and min_delta >= 0")
 
@@ -94,6 +101,7 @@ class TrainingConfig:
             min_delta=float(training["min_delta"]),
             lr_decay_patience=int(training["lr_decay_patience"]),
             seed=int(training["seed"]),
+            threads=int(training.get("threads", 1)),
         )
 
 
@@ -168,13 +176,17 @@ def train_network(
     inputs, targets = _check_xy(inputs, targets)
     train_index, val_index = split_indices(len(inputs), config.validation_fraction, config.seed)
     deterministic = torch.are_deterministic_algorithms_enabled()
+    threads = torch.get_num_threads()
     torch.use_deterministic_algorithms(True)
+    if config.threads:
+        torch.set_num_threads(config.threads)
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             return _train(inputs, targets, train_index, val_index, config, progress)
     finally:
         torch.use_deterministic_algorithms(deterministic)
+        torch.set_num_threads(threads)
 
 
 def _train(inputs, targets, train_index, val_index, config, progress) -> TrainingResult:

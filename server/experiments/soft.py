@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from controllers import metrics
-from controllers.soft import pcc, shapes
-from controllers.soft.arm import ArmParams, JointLimits, arm_params_from_config
+from controllers.soft import shapes
+from controllers.soft.arm import ArmParams, arm_params_from_config
 from controllers.soft.ik import linearised_ik, solve_ik
 from controllers.soft.jacobian import damped_pinv, geometric_jacobian_uvl
 from controllers.soft.networks import (
@@ -51,7 +51,6 @@ from controllers.soft.networks import (
     wrap_angle,
 )
 from controllers.soft.pcc import joints_from_uvl, uvl_from_joints
-from controllers.soft.pose import pose_from_transform
 from controllers.soft.training import TrainingConfig, TrainingResult, train_network
 from server.experiments.soft_dataset import ArmPlant, SoftDataset
 
@@ -231,17 +230,17 @@ class PriorOnly:
 class Target:
     """One target path: positions and the full poses fed to the models.
 
-    ``plane`` is (centre (3,), u (3,), v (3,)) for drawing in the path's own plane.
-    ``q_cc`` are the CC configurations whose orientation completes the poses, and
-    ``in_training_range`` says per point whether ``q_cc`` lies inside the dataset's sampling box.
+    ``support`` is the effective number of dataset samples behind each point's orientation
+    (:func:`controllers.soft.shapes.orientations_from_samples`), ``nearest_sample`` the distance
+    from each point to the nearest measured dataset position (m): both say how well the data
+    cover the path. ``plane`` is (centre (3,), u (3,), v (3,)) for drawing in the path's plane.
     """
 
     name: str
     positions: np.ndarray
     poses: np.ndarray
-    q_cc: np.ndarray
-    ik_residual: np.ndarray
-    in_training_range: np.ndarray
+    support: np.ndarray
+    nearest_sample: np.ndarray
     plane: tuple[np.ndarray, np.ndarray, np.ndarray]
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -270,58 +269,30 @@ def target_positions(name: str, table: Mapping[str, Any]) -> tuple[np.ndarray, d
 
 
 def build_targets(
-    names: Sequence[str], config: Mapping[str, Any], params: ArmParams, dataset_box
+    names: Sequence[str], config: Mapping[str, Any], sample_poses: np.ndarray
 ) -> list[Target]:
-    """Target paths with CC orientations (position-only CC IK from ``shapes.ik_start``).
+    """Target paths with orientations from the dataset's measured poses ``sample_poses`` (m, 6).
 
-    The IK is bounded by the dataset's sampling box ``dataset_box`` = (low (6,), high (6,)) —
-    θ and L within the ranges the networks were trained on — so a target's orientation is one the
-    training configurations produce; a point that the CC model cannot reach inside that box keeps
-    the best fit and shows in ``ik_residual`` (reported as ``cc_ik_residual_max_mm``).
+    The orientation of each point is the kernel mean of the measured orientations around it
+    (bandwidth ``soft_learning.shapes.orientation_bandwidth``).
     """
+    from scipy.spatial import cKDTree
+
     table = config["soft_learning"]["shapes"]
-    start = np.asarray(table["ik_start"], dtype=float)
-    weights = (1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
-    low, high = dataset_box
-    box = JointLimits(theta_max=high[[1, 4]], length_min=low[[2, 5]], length_max=high[[2, 5]])
-
-    def position_ik(positions: np.ndarray) -> np.ndarray:
-        goal = np.zeros((len(positions), 6))
-        goal[:, :3] = positions
-        result = solve_ik(
-            goal,
-            start,
-            box,
-            weights=weights,
-            tol=params.ik.tol_position,
-            max_iter=params.ik.max_iter,
-            damping=params.ik.damping,
-            restarts=params.ik.restarts,
-            seed=params.ik.restart_seed,
-        )
-        position_ik.residual = np.linalg.norm(
-            pose_from_transform(pcc.forward(result.q))[:, :3] - positions, axis=1
-        )
-        return result.q
-
-    def forward_pose(q: np.ndarray) -> np.ndarray:
-        return pose_from_transform(pcc.forward(q))
-
+    bandwidth = float(table["orientation_bandwidth"])
+    tree = cKDTree(sample_poses[:, :3])
+    plane = (
+        np.asarray(table["centre"], float),
+        np.asarray(table["u_axis"], float),
+        np.asarray(table["v_axis"], float),
+    )
     targets = []
     for name in names:
         positions, extra = target_positions(name, table)
-        poses, q = shapes.target_poses(positions, position_ik, forward_pose)
-        inside = np.all((q[:, [1, 2, 4, 5]] >= low[[1, 2, 4, 5]] - 1e-9), axis=1) & np.all(
-            q[:, [1, 2, 4, 5]] <= high[[1, 2, 4, 5]] + 1e-9, axis=1
-        )
-        plane = (
-            np.asarray(table["centre"], float),
-            np.asarray(table["u_axis"], float),
-            np.asarray(table["v_axis"], float),
-        )
-        targets.append(
-            Target(name, positions, poses, q, position_ik.residual, inside, plane, extra)
-        )
+        euler, support = shapes.orientations_from_samples(positions, sample_poses, bandwidth)
+        nearest, _ = tree.query(positions)
+        poses = np.column_stack([positions, euler])
+        targets.append(Target(name, positions, poses, support, nearest, plane, extra))
     return targets
 
 
@@ -413,8 +384,8 @@ def summarise(target: Target, runs: Mapping[str, list[TrackingRun]]) -> dict[str
         hybrid = np.concatenate([r.errors for r in runs["hybrid"]])
         out["reduction_pct"] = 100 * metrics.reduction(pure.mean(), hybrid.mean())
         out["welch_t"], out["p_value"] = metrics.welch_t_test(pure, hybrid)
-    out["targets_in_training_range_pct"] = 100 * float(np.mean(target.in_training_range))
-    out["target_ik_residual_max_mm"] = 1e3 * float(np.max(target.ik_residual))
+    out["support_min"] = float(np.min(target.support))
+    out["nearest_sample_max_mm"] = 1e3 * float(np.max(target.nearest_sample))
     return out
 
 
@@ -560,6 +531,7 @@ def tracking_experiment(
         for (name, model), model_seed in zip(models.items(), model_seeds, strict=True):
             runs[name] = []
             for trial_seed in model_seed.spawn(trials):
+                plant.reset()
                 run = track(
                     model,
                     target,
@@ -744,7 +716,7 @@ def run_experiment(
         files, timings.
     """
     from server.config import config_hash as hash_config
-    from server.experiments.soft_dataset import DatasetConfig, build_plant, generate_dataset
+    from server.experiments.soft_dataset import build_plant, generate_dataset
 
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
@@ -759,41 +731,45 @@ def run_experiment(
     out.mkdir(parents=True, exist_ok=True)
     params = arm_params_from_config(config["soft"])
 
+    t0 = time.perf_counter()
+    if dataset_path is None and checkpoint_dir is not None:
+        dataset_path = Path(checkpoint_dir) / "dataset.npz"
+    if dataset_path is not None:
+        if not Path(dataset_path).exists():
+            raise FileNotFoundError(f"dataset not found: {dataset_path}")
+        dataset = SoftDataset.load(dataset_path)
+        source = str(dataset_path)
+    else:
+        total = int(samples or learning["dataset"]["samples"])
+        update = progress("dataset", total) if progress else None
+        dataset = generate_dataset(config, samples=samples, seed=seed, progress=update)
+        source = str(dataset.save(out / "dataset.npz"))
+    timings["dataset_s"] = time.perf_counter() - t0
+    dataset_info = {
+        "hash": dataset.hash,
+        "samples": len(dataset),
+        "seed": dataset.seed,
+        "source": source,
+    }
+    c_hash = hash_config(config)
+
+    models: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
     if checkpoint_dir is not None:
-        models_loaded = {}
         metas = {}
         for name in ("pure_nn", "hybrid"):
-            models_loaded[name], metas[name] = load_model(
-                Path(checkpoint_dir) / f"{name}.pt", config
-            )
+            models[name], metas[name] = load_model(Path(checkpoint_dir) / f"{name}.pt", config)
+            if metas[name]["dataset_hash"] != dataset.hash:
+                raise ValueError(
+                    f"{name}.pt was trained on dataset {metas[name]['dataset_hash']}, "
+                    f"not on {source} ({dataset.hash})"
+                )
         kind = metas["hybrid"]["prior_kind"]
-        dataset_info = {
-            "hash": metas["hybrid"]["dataset_hash"],
-            "samples": metas["hybrid"]["dataset_samples"],
-            "seed": metas["hybrid"]["dataset_seed"],
-            "source": str(checkpoint_dir),
-        }
+        space = metas["hybrid"]["space"]
         training_info = {
             n: {k: m[k] for k in ("best_epoch", "epochs_run", "best_val_loss", "stopped_early")}
             for n, m in metas.items()
         }
-        data_seed = int(dataset_info["seed"])
-        models: dict[str, Callable[[np.ndarray], np.ndarray]] = dict(models_loaded)
-        prior = models_loaded["hybrid"].prior
     else:
-        t0 = time.perf_counter()
-        if dataset_path is not None:
-            dataset = SoftDataset.load(dataset_path)
-            source = str(dataset_path)
-        else:
-            update = (
-                progress("dataset", int(samples or learning["dataset"]["samples"]))
-                if (progress)
-                else None
-            )
-            dataset = generate_dataset(config, samples=samples, seed=seed, progress=update)
-            source = str(dataset.save(out / "dataset.npz"))
-        timings["dataset_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         trained = train_models(
             dataset, config, prior_kind=prior_kind, epochs=epochs, progress=progress
@@ -801,7 +777,6 @@ def run_experiment(
         timings["training_s"] = time.perf_counter() - t0
         kind = trained.prior_kind
         space = str(learning["network"]["space"])
-        c_hash = hash_config(config)
         for name, result in trained.results.items():
             save_checkpoint(
                 out / f"{name}.pt",
@@ -812,12 +787,6 @@ def run_experiment(
                 dataset=dataset,
                 config_hash=c_hash,
             )
-        dataset_info = {
-            "hash": dataset.hash,
-            "samples": len(dataset),
-            "seed": dataset.seed,
-            "source": source,
-        }
         training_info = {
             n: {
                 "best_epoch": r.best_epoch,
@@ -828,19 +797,17 @@ def run_experiment(
             }
             for n, r in trained.results.items()
         }
-        data_seed = dataset.seed
-        models = dict(trained.models)
-        prior = trained.models["hybrid"].prior
+        models.update(trained.models)
+    data_seed = dataset.seed
+    prior = models["hybrid"].prior
     models["cc_prior"] = PriorOnly(prior)
 
     t0 = time.perf_counter()
-    ds_config = DatasetConfig.from_mapping(learning["dataset"])
-    targets = build_targets(names, config, params, (ds_config.low, ds_config.high))
+    targets = build_targets(names, config, dataset.poses)
     timings["targets_s"] = time.perf_counter() - t0
-    # The tracking plant is a fresh build of the same simulated arm (same seed as the data), with
-    # its own noise streams per trial.
+    # The tracking plant is a fresh build of the same simulated arm (same seed as the data),
+    # reset to rest before every trial, with its own noise stream per trial.
     plant = build_plant(config, data_seed)
-    c_hash = hash_config(config)
     store_params = {"prior": kind, "dataset_hash": dataset_info["hash"], "trials": trials}
     modes = [("open_loop", 0, 0.0)]
     if closed_loop:
@@ -877,7 +844,7 @@ def run_experiment(
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "config_hash": c_hash,
         "prior": kind,
-        "space": str(learning["network"]["space"]),
+        "space": space,
         "dataset": dataset_info,
         "training": training_info,
         "trials": trials,
@@ -890,8 +857,9 @@ def run_experiment(
         "targets": {
             t.name: {
                 "points": len(t.positions),
-                "in_training_range_pct": 100 * float(np.mean(t.in_training_range)),
-                "cc_ik_residual_max_mm": 1e3 * float(np.max(t.ik_residual)),
+                "orientation_support_min": float(np.min(t.support)),
+                "orientation_support_median": float(np.median(t.support)),
+                "nearest_sample_max_mm": 1e3 * float(np.max(t.nearest_sample)),
             }
             for t in targets
         },

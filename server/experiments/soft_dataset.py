@@ -6,7 +6,9 @@ commands exactly as the paper's host computer does — tendon motor positions fr
 mapping (:func:`controllers.soft.tendons.motor_commands`) and chamber pressures from the bellows'
 length → pressure map (:func:`controllers.soft.bellows.pressure_for_length`) — commands the arm
 and records the pose the camera measures. The simulated arm settles batches of commands at once
-(:meth:`SimSoftArm.settle`), which is what makes 9464 samples take seconds rather than hours.
+(:meth:`server.sim.soft.arm.SimSoftArm.settle`, in the sampled order: the tendons' friction
+play makes the arm's state depend on the previous command), which is what makes 9464 samples
+take seconds rather than hours.
 
 A dataset is saved as one ``.npz`` holding the arrays, the full configuration tree that produced it
 (JSON), its config hash, seed and a content hash of the arrays (:attr:`SoftDataset.hash`).
@@ -92,24 +94,37 @@ def sample_joints(config: DatasetConfig, n: int, rng: np.random.Generator) -> np
 class ArmPlant:
     """CC parameters → the arm's commands → the simulated arm → the measured tip pose.
 
+    The simulated arm is stateful (motor positions, the tendons' friction play): commands are
+    settled in the order given, from the state the previous call left. :meth:`reset` replaces
+    it with a fresh arm at rest, so a run can start from a known state.
+
     Parameters
     ----------
-    arm : object
-        The simulated arm with ``settle(c1_steps (N,4), c2_counts (N,4), pressures_pa (N,2),
-        rng) -> poses (N,6)``.
+    make_arm : callable
+        ``() -> arm``, the arm having ``settle(c1_steps (N,4), c2_counts (N,4),
+        pressures_pa (N,2), rng) -> poses (N,6)`` and ``params.motor_limits`` (the motors'
+        integer ranges).
     params : ArmParams
         Tendon mapping and bellows calibration.
     batch : int
-        Configurations per ``settle`` call.
+        Commands per ``settle`` call.
     """
 
-    def __init__(self, arm: Any, params: ArmParams, batch: int):
-        self.arm = arm
+    def __init__(self, make_arm: Callable[[], Any], params: ArmParams, batch: int):
+        self.make_arm = make_arm
         self.params = params
         self.batch = int(batch)
+        self.arm = make_arm()
+
+    def reset(self) -> None:
+        """A fresh arm at rest (same build, same seed)."""
+        self.arm = self.make_arm()
 
     def commands(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Motor positions and set pressures for CC configurations q (n, 6).
+
+        Motor positions are clipped into the motors' ranges (a controller never sends a
+        target its motor refuses); lengths must lie in the bellows' calibrated range.
 
         Returns
         -------
@@ -120,6 +135,9 @@ class ArmPlant:
         """
         q = np.asarray(q, dtype=float)
         c1, c2 = motor_commands(q, self.params)
+        limits = self.arm.params.motor_limits
+        c1 = np.clip(c1, *limits[0].range_units)
+        c2 = np.clip(c2, *limits[1].range_units)
         pressures = np.stack(
             [
                 pressure_for_length(q[:, 3 * i + 2], segment)
@@ -127,12 +145,12 @@ class ArmPlant:
             ],
             axis=-1,
         )
-        return np.asarray(c1), np.asarray(c2), pressures
+        return c1, c2, pressures
 
     def __call__(
         self, q: np.ndarray, rng: np.random.Generator, progress: ProgressFn | None = None
     ) -> np.ndarray:
-        """Measured tip poses (n, 6) (x, y, z m; yaw, pitch, roll rad) for q (n, 6)."""
+        """Measured tip poses (n, 6) (x, y, z m; yaw, pitch, roll rad) for q (n, 6), in order."""
         q = np.asarray(q, dtype=float)
         if q.ndim != 2 or q.shape[1] != 6:
             raise ValueError(f"q must have shape (n, 6), got {q.shape}")
@@ -235,12 +253,17 @@ class SoftDataset:
 
 
 def build_plant(config: Mapping[str, Any], seed: int) -> ArmPlant:
-    """The simulated arm behind the CC → command mapping, from the merged configuration."""
-    from server.sim.soft import build_sim_arm
+    """The simulated arm (:class:`server.sim.soft.arm.SimSoftArm`, on a virtual clock) behind
+    the CC → command mapping, from the merged configuration."""
+    from server.clock import VirtualClock
+    from server.sim.soft.arm import SimSoftArm
 
     params = arm_params_from_config(config["soft"])
-    arm = build_sim_arm(config, seed)
-    return ArmPlant(arm, params, int(config["soft_learning"]["dataset"]["batch"]))
+
+    def make_arm() -> Any:
+        return SimSoftArm(config, seed, VirtualClock())
+
+    return ArmPlant(make_arm, params, int(config["soft_learning"]["dataset"]["batch"]))
 
 
 def generate_dataset(

@@ -97,3 +97,25 @@ def test_bad_shape_inputs_raise():
         shapes.circle(0.05, 2)
     with pytest.raises(ValueError):
         shapes.place(np.zeros((3, 2)), [0, 0, 0], [1, 0, 0], [2, 0, 0])
+
+
+def test_orientations_from_samples_kernel_mean():
+    rng = np.random.default_rng(5)
+    m = 200
+    positions = rng.uniform(-0.05, 0.05, (m, 3))
+    # every sample with the same orientation: the mean is that orientation, at any point
+    same = np.column_stack([positions, np.tile([0.3, -0.2, 0.1], (m, 1))])
+    euler, support = shapes.orientations_from_samples(np.zeros((4, 3)), same, 0.02)
+    np.testing.assert_allclose(euler, np.tile([0.3, -0.2, 0.1], (4, 1)), atol=1e-12)
+    assert np.all(support > 1) and np.all(support <= m)
+    # two samples at ±d about a point with yaw ±0.2 rad: the chordal mean at the midpoint is
+    # yaw 0; near one sample it leans to its yaw
+    pair = np.array([[0.01, 0, 0, 0.2, 0, 0], [-0.01, 0, 0, -0.2, 0, 0]])
+    mid, s = shapes.orientations_from_samples(np.zeros((1, 3)), pair, 0.01)
+    np.testing.assert_allclose(mid, 0.0, atol=1e-12)
+    assert s[0] == pytest.approx(2.0)
+    near, _ = shapes.orientations_from_samples(np.array([[0.008, 0, 0]]), pair, 0.01)
+    assert 0.1 < near[0, 0] < 0.2
+    # far from all data the nearest sample dominates (no underflow to NaN)
+    far, _ = shapes.orientations_from_samples(np.array([[5.0, 0, 0]]), pair, 0.01)
+    np.testing.assert_allclose(far, [[0.2, 0, 0]], atol=1e-9)
