@@ -67,8 +67,11 @@ class Rig(abc.ABC):
         """Put every actuator in its safe state now (idempotent, any thread)."""
 
     # ---------------------------------------------------------------- life cycle
-    def add_loop(self, loop: LoopThread) -> LoopThread:
+    def add_loop(self, loop: LoopThread, *, publishes_state: bool = True) -> LoopThread:
+        """Own ``loop``; with ``publishes_state`` its cycle outputs are the rig's live state."""
         loop.add_fault_listener(self._on_loop_fault)
+        if publishes_state:
+            loop.snapshots = self.state
         self.loops[loop.name] = loop
         return loop
 

@@ -26,7 +26,7 @@ class CountingRig(Rig):
     physics twin.
     """
 
-    def __init__(self, name, store, events, *, period_s=0.005, fail_at=None):
+    def __init__(self, name, store, events, *, period_s=0.005, fail_at=None, payload=0):
         super().__init__(mode="sim", store=store, events=events, config_hash="test", seed=0)
         self.name = name
         self.energised = False
@@ -35,6 +35,7 @@ class CountingRig(Rig):
         self.setpoint = 0.0
         self.k = 0
         self.fail_at = fail_at
+        self.payload = [0.123456789] * payload  # bulk, like a backbone polyline
         self.clock = WallClock()
         self.add_loop(
             LoopThread(
@@ -52,7 +53,10 @@ class CountingRig(Rig):
         self.safe_calls += 1
 
     def _state(self):
-        return {"x_mm": self.x * 1e3, "setpoint_mm": self.setpoint * 1e3, "k": self.k}
+        state = {"x_mm": self.x * 1e3, "setpoint_mm": self.setpoint * 1e3, "k": self.k}
+        if self.payload:
+            state["bulk"] = self.payload
+        return state
 
     def _cycle(self):
         self.k += 1

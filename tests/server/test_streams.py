@@ -1,0 +1,228 @@
+"""Websocket streams: live state to many clients at their rate, latest-only per client (a client
+that never reads stalls neither the others nor the loop), leases tied to a connection, events and
+job progress. Streaming tests run a real uvicorn on an ephemeral port."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import BaseModel
+from starlette.websockets import WebSocketDisconnect
+from websockets.sync.client import connect
+
+from server.app import create_app
+from tests.server.rig_double import (
+    OPERATOR,
+    VIEWER,
+    LiveServer,
+    auth,
+    counting_factory,
+    make_settings,
+)
+
+
+def test_state_stream_sends_snapshots_with_increasing_seq(client):
+    with client.websocket_connect(f"/ws/soft?token={VIEWER}") as ws:
+        msgs = [ws.receive_json() for _ in range(5)]
+    assert all(m["type"] == "state" and m["rig"] == "soft" for m in msgs)
+    seqs = [m["seq"] for m in msgs]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 5
+    assert "x_mm" in msgs[0]["state"]
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "/ws/soft",
+        "/ws/soft?token=wrong",
+        f"/ws/boat?token={VIEWER}",
+        f"/ws/soft?token={VIEWER}&rate_hz=0",
+        f"/ws/soft?token={VIEWER}&rate_hz=nan",
+        f"/ws/soft?token={VIEWER}&rate_hz=1e9",
+        f"/ws/soft?token={VIEWER}&lease=forged",
+        f"/ws/events?token={VIEWER}&after_id=x",
+    ],
+)
+def test_stream_refuses_bad_connections(client, url):
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect(url) as ws:
+            ws.receive_json()
+    assert exc.value.code in (1008, 1000)
+
+
+class _RawSocketClient:
+    """A websocket client that completes the handshake and then does not read (until asked)."""
+
+    def __init__(self, port, path):
+        self.sock = socket.socket()
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        self.sock.connect(("127.0.0.1", port))
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall(
+            (
+                f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                "Sec-WebSocket-Version: 13\r\n\r\n"
+            ).encode()
+        )
+        self.buf = b""
+        while b"\r\n\r\n" not in self.buf:
+            self.buf += self.sock.recv(1)
+        assert b" 101 " in self.buf.split(b"\r\n")[0], self.buf
+        self.buf = b""
+
+    def _read(self, n):
+        while len(self.buf) < n:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("closed")
+            self.buf += chunk
+        out, self.buf = self.buf[:n], self.buf[n:]
+        return out
+
+    def read_message(self):
+        b0, b1 = self._read(2)
+        n = b1 & 0x7F
+        if n == 126:
+            n = int.from_bytes(self._read(2), "big")
+        elif n == 127:
+            n = int.from_bytes(self._read(8), "big")
+        payload = self._read(n)
+        return b0 & 0x0F, payload
+
+    def close(self):
+        self.sock.close()
+
+
+def test_a_client_that_never_reads_stalls_neither_others_nor_the_loop(tmp_path):
+    s = make_settings(tmp_path)
+    # ~40 kB snapshots at 200 Hz: a client that does not read fills its socket in well under 1 s
+    app = create_app(s, rig_factory=counting_factory(payload=4000), frontend_dir=None)
+    with LiveServer(app) as srv:
+        rig = app.state.runtime.rigs["soft"]
+        loop = rig.loops["soft.main"]
+        stuck = _RawSocketClient(srv.port, f"/ws/soft?token={VIEWER}&rate_hz=200")
+        time.sleep(1.0)  # its buffers fill; its sender now waits on the socket
+        counts = [0] * 5
+        seqs: list[list[int]] = [[] for _ in range(5)]
+
+        def reader(i):
+            with connect(f"{srv.ws}/ws/soft?token={VIEWER}&rate_hz=20", max_size=None) as ws:
+                t_end = time.monotonic() + 1.0
+                while time.monotonic() < t_end:
+                    msg = json.loads(ws.recv(timeout=2))
+                    counts[i] += 1
+                    seqs[i].append(msg["seq"])
+
+        cycles_before = loop.stats().cycles
+        threads = [threading.Thread(target=reader, args=(i,)) for i in range(5)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10)
+        cycles = loop.stats().cycles - cycles_before
+        # the others got their 20 Hz (±: 1 s window, thread start-up)
+        assert min(counts) >= 12, counts
+        # the loop kept its rate (200 Hz nominal) while the stuck client was connected
+        assert cycles >= 100, cycles
+        # REST still answers
+        r = httpx.get(f"{srv.http}/api/health", headers=auth(VIEWER), timeout=5)
+        assert r.status_code == 200
+        # the stuck client was never queued a backlog: when it finally reads, what it gets
+        # jumps to the present (far fewer messages than snapshots were published)
+        published_before = rig.state.version
+        got = []
+        t_end = time.monotonic() + 1.5
+        stuck.sock.settimeout(2)
+        while time.monotonic() < t_end:
+            op, payload = stuck.read_message()
+            if op == 1:
+                got.append(json.loads(payload)["seq"])
+        stuck.close()
+        assert got and got[-1] > published_before  # it caught up with the live state
+        assert len(got) < 0.5 * (rig.state.version - got[0]), (len(got), got[0], got[-1])
+
+
+def test_many_clients_get_the_default_rate(live):
+    counts = [0] * 20
+
+    def reader(i):
+        with connect(f"{live.ws}/ws/magnetic?token={VIEWER}") as ws:
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                ws.recv(timeout=2)
+                counts[i] += 1
+
+    threads = [threading.Thread(target=reader, args=(i,)) for i in range(20)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(15)
+    # 50 Hz default for one second each, on a shared 2-core machine
+    assert min(counts) >= 25 and max(counts) <= 60, counts
+
+
+def test_lease_is_released_when_its_websocket_closes(live):
+    h = auth(OPERATOR)
+    lease = httpx.post(f"{live.http}/api/leases/soft", json={"holder": "alice"}, headers=h)
+    lease_id = lease.json()["lease_id"]
+    with connect(f"{live.ws}/ws/soft?token={OPERATOR}&lease={lease_id}") as ws:
+        ws.recv(timeout=2)
+        other = httpx.post(f"{live.http}/api/leases/soft", json={"holder": "bob"}, headers=h)
+        assert other.status_code == 409
+        assert "while its console is connected" in other.json()["detail"]
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        other = httpx.post(f"{live.http}/api/leases/soft", json={"holder": "bob"}, headers=h)
+        if other.status_code == 200:
+            break
+        time.sleep(0.05)
+    assert other.status_code == 200 and other.json()["holder"] == "bob"
+
+
+def test_viewer_token_cannot_carry_a_lease(live):
+    lease_id = httpx.post(f"{live.http}/api/leases/soft", headers=auth(OPERATOR)).json()["lease_id"]
+    with pytest.raises(Exception):  # noqa: B017 (handshake refused: any client error)
+        with connect(f"{live.ws}/ws/soft?token={VIEWER}&lease={lease_id}") as ws:
+            ws.recv(timeout=2)
+
+
+class _Steps(BaseModel):
+    steps: int = 4
+
+
+def _stepper(params, ctx):
+    for k in range(params.steps):
+        time.sleep(0.05)
+        ctx.progress((k + 1) / params.steps, f"step {k + 1}")
+    return {"done": True}
+
+
+def test_event_and_job_streams(tmp_path):
+    app = create_app(make_settings(tmp_path), rig_factory=counting_factory(), frontend_dir=None)
+    with TestClient(app) as c:
+        app.state.runtime.jobs.register("steps", _stepper, _Steps, "steps")
+        after = app.state.runtime.events.last_id
+        with c.websocket_connect(f"/ws/events?token={VIEWER}&after_id={after}") as ws:
+            c.post("/api/estop", json={"reason": "stream test"}, headers=auth(VIEWER))
+            msg = ws.receive_json()
+            while not any("stream test" in e["message"] for e in msg["events"]):
+                msg = ws.receive_json()
+            assert msg["type"] == "events"
+        c.post("/api/estop/reset", headers=auth())
+        with c.websocket_connect(f"/ws/jobs?token={VIEWER}") as ws:
+            jid = c.post("/api/jobs", json={"kind": "steps"}, headers=auth()).json()["id"]
+            statuses = []
+            while not statuses or statuses[-1][0] == "running":
+                for job in ws.receive_json()["jobs"]:
+                    if job["id"] == jid:
+                        statuses.append((job["status"], job["progress"]))
+            assert statuses[-1] == ("completed", 1.0)
