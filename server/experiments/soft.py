@@ -9,12 +9,15 @@ achieved tip positions against the targets.
 Models compared per shape: ``pure_nn``, ``hybrid`` (the prior kind from
 ``soft_learning.prior.kind``) and, for reference, ``cc_prior`` (the prior alone, no network).
 
-Closed loop (``closed_loop=True``; past the paper, which stops at open-loop prediction): after the
-model's open-loop command, each target point is iterated from the camera's measured tip position
-with the CC model's local sensitivity, ``x ← x + k J_p⁺(x) (p_target − p_measured)`` in the
+Closed loop (``closed_loop=True``; past the paper, which stops at open-loop prediction): the path
+is run again and again, each pass corrected from the camera's measured tip positions of the pass
+before (iterative learning over repetitions: the arm's friction state makes a point's outcome
+depend on the points before it, so the whole path is re-run rather than one point iterated in
+isolation). Starting from the model's open-loop commands, each point's command is updated with
+the CC model's local sensitivity, ``x ← x + k J_p⁺(x) (p_target − p_measured)`` in the
 curvature-vector chart x = (θ cos α, θ sin α, L) per segment (regular at θ = 0; J_p the position
 rows of the CC geometric Jacobian, damped pseudo-inverse, ``k`` = ``closed_loop_gain``), for
-``closed_loop_iterations`` steps, each command made feasible. The learned model supplies the
+``closed_loop_iterations`` passes, each command made feasible. The learned model supplies the
 starting point; the feedback only has to remove what it missed, so its convergence does not rely
 on the network extrapolating off the training poses.
 

@@ -123,8 +123,9 @@ class ArmPlant:
     def commands(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Motor positions and set pressures for CC configurations q (n, 6).
 
-        Motor positions are clipped into the motors' ranges (a controller never sends a
-        target its motor refuses); lengths must lie in the bellows' calibrated range.
+        Motor positions are clipped into the motors' ranges and pressures into the pressure
+        loop's set-point limits (``soft_control.toml``: a controller never sends a target its
+        motor or loop refuses); lengths must lie in the bellows' calibrated range.
 
         Returns
         -------
@@ -145,7 +146,7 @@ class ArmPlant:
             ],
             axis=-1,
         )
-        return c1, c2, pressures
+        return c1, c2, np.clip(pressures, *self.arm.params.setpoint_limits)
 
     def __call__(
         self, q: np.ndarray, rng: np.random.Generator, progress: ProgressFn | None = None
