@@ -34,7 +34,7 @@ export class DishView {
   halfSpan() {
     const g = this.geometry;
     let r = g.dish_radius_mm * 1.15;
-    for (const c of g.coils || []) r = Math.max(r, Math.hypot(c.x_mm, c.y_mm) + 6);
+    for (const c of g.coils || []) r = Math.max(r, Math.hypot(c.x_mm, c.y_mm) + (c.length_mm || 12) + 4);
     return r;
   }
 

@@ -49,6 +49,8 @@ export async function magneticInfo() {
 }
 
 // One state message of /ws/magnetic in the console's shape (mm, deg, A, s).
+const wrapDeg = (a) => (Number.isFinite(a) ? a - 360 * Math.floor((a + 180) / 360) : a);
+
 export function readMagnetic(s) {
   const measured = pose(s.measured) || pose(s.pose) || pose(s, "measured_") || pose(s);
   const target = pose(s.target) || pose(s, "target_");
@@ -56,6 +58,8 @@ export function readMagnetic(s) {
   if (error === undefined && measured && target) error = Math.hypot(measured.x - target.x, measured.y - target.y);
   const cmd = first(s.currents_cmd_a, s.currents_a?.cmd, s.i_cmd_a, []);
   const meas = first(s.currents_meas_a, s.currents_a?.meas, s.i_meas_a, []);
+  if (measured) measured.heading_deg = wrapDeg(measured.heading_deg);
+  if (target) target.heading_deg = wrapDeg(target.heading_deg);
   return {
     t_s: first(s.t_s, s.time_s, s.t),
     pose: measured,
