@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -33,7 +34,7 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-OPERATOR = "browser-test-operator-token"
+OPERATOR = os.environ.get("SOFTMAG_BROWSER_TOKEN", "browser-test-operator-token")
 VIEWER = "browser-test-viewer-token"
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "artifacts" / "screenshots"
@@ -79,6 +80,12 @@ class Server:
 @pytest.fixture(scope="session")
 def server(tmp_path_factory) -> Server:
     _need_chromium()
+    if os.environ.get("SOFTMAG_BROWSER_URL"):
+        # A console already running (developing the pages): use it as it is.
+        srv = Server(os.environ["SOFTMAG_BROWSER_URL"].rstrip("/"), 0, None, Path(os.devnull))
+        yield srv
+        srv.client.close()
+        return
     tmp = tmp_path_factory.mktemp("softmag-serve")
     port, viser_port = _free_port(), _free_port()
     config = tmp / "softmag.toml"
@@ -128,12 +135,18 @@ class Console:
         self.page = page
         self.server = server
         self.errors: list[str] = []
+        self.allowed: list[re.Pattern] = []
         page.on("console", self._console)
         page.on("pageerror", lambda exc: self.errors.append(f"pageerror: {exc}"))
 
     def _console(self, msg) -> None:
-        if msg.type == "error":
+        if msg.type == "error" and not any(p.search(msg.text) for p in self.allowed):
             self.errors.append(f"console.error: {msg.text} @ {msg.location.get('url', '')}")
+
+    def allow(self, pattern: str) -> None:
+        """Let console errors matching ``pattern`` pass for the rest of this test (the browser
+        logs every 4xx response as an error, and some tests provoke one on purpose)."""
+        self.allowed.append(re.compile(pattern))
 
     def goto(self, name: str) -> None:
         self.page.evaluate("name => { window.location.hash = '#/' + name; }", name)
@@ -173,5 +186,6 @@ def console(session_console: Console) -> Console:
     """The shared console; the test fails if it caused any console or page error."""
     start = len(session_console.errors)
     yield session_console
+    session_console.allowed.clear()
     new = session_console.errors[start:]
     assert not new, "browser errors during the test:\n" + "\n".join(new)

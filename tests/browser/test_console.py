@@ -1,0 +1,186 @@
+"""The operator console in a real browser against a real ``softmag serve`` (see conftest.py).
+
+The tests share one page and run in file order: the pages load; a path drawn on the dish runs
+with the FEA model; a pressure set-point is followed by the measured pressure; a dipole and an FEA
+run of one drawn path are compared; the e-stop makes both rigs safe and disables the controls
+until a confirmed reset; refused inputs show the server's message.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+import pytest
+from playwright.sync_api import expect
+
+pytestmark = pytest.mark.browser
+
+PAGES = {
+    "overview": "#ov-magnetic",
+    "magnetic": "#dish",
+    "soft": "#p-apply",
+    "runs": "#compare-btn",
+    "view3d": "#viser-frame",
+    "jobs": "#job-kind",
+}
+
+
+def _draw_on_dish(console, dx_px: float = 70, dy_px: float = 40, steps: int = 24) -> None:
+    """Press, drag a straight stroke through the dish centre, release."""
+    page = console.page
+    box = page.locator("#dish").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx - dx_px, cy + dy_px)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        f = k / steps
+        page.mouse.move(cx - dx_px + 2 * dx_px * f, cy + dy_px - 2 * dy_px * f)
+    page.mouse.up()
+
+
+def _number(page, selector: str) -> float:
+    text = page.locator(selector).inner_text().strip()
+    try:
+        return float(text)
+    except ValueError:
+        return float("nan")
+
+
+def _run_id(page, selector: str = "#mag-seq") -> int:
+    expect(page.locator(selector)).to_contain_text("run #", timeout=20_000)
+    return int(re.search(r"run #(\d+)", page.locator(selector).inner_text()).group(1))
+
+
+def test_every_page_loads(console):
+    for name, selector in PAGES.items():
+        console.goto(name)
+        expect(console.page.locator(selector)).to_be_visible()
+        time.sleep(0.4)  # a few live frames on the plots
+        console.shot(name)
+
+
+def test_drawn_path_runs_with_the_fea_model(console, server):
+    page = console.page
+    console.goto("magnetic")
+    page.click("#mag-source button[data-value=draw]")
+    _draw_on_dish(console)
+    expect(page.locator("#mag-msg")).to_contain_text("waypoints")
+    page.click("#mag-model button[data-value=fea]")
+    page.fill("#mag-speed", "6")
+    page.click("#mag-run")
+    run_id = _run_id(page)
+    meta = server.api("GET", f"/runs/{run_id}")
+    assert meta["rig"] == "magnetic" and meta["model"] == "fea"
+    # The agent moves: its live position changes by more than a millimetre during the run.
+    x0, y0 = _number(page, "#mag-x"), _number(page, "#mag-y")
+    moved = 0.0
+    deadline = time.monotonic() + 20
+    while moved < 1.0 and time.monotonic() < deadline:
+        time.sleep(0.25)
+        moved = max(moved, abs(_number(page, "#mag-x") - x0) + abs(_number(page, "#mag-y") - y0))
+    assert moved >= 1.0, f"the agent did not move (|dx|+|dy| = {moved:.2f} mm)"
+    expect(page.locator("#mag-seq")).to_contain_text("finished", timeout=40_000)
+    console.shot("magnetic-fea-run")
+    console.goto("runs")
+    row = page.locator(f"#runs-table tr[data-run='{run_id}']")
+    expect(row).to_contain_text("fea")
+    expect(row).to_contain_text("completed")
+
+
+def test_measured_pressure_follows_the_set_point(console):
+    page = console.page
+    console.goto("soft")
+    lo = float(page.get_attribute("#p-num-0", "min"))
+    hi = float(page.get_attribute("#p-num-0", "max"))
+    target = round(lo + 0.7 * (hi - lo), 1)
+    page.fill("#p-num-0", f"{target}")
+    page.click("#p-apply")
+    expect(page.locator("#soft-p-msg")).to_contain_text("sent")
+    page.wait_for_function(
+        "t => Math.abs(Number(document.getElementById('p-meas-0').textContent) - t) < 0.5",
+        arg=target,
+        timeout=30_000,
+    )
+    console.shot("soft-pressure")
+
+
+def test_dipole_and_fea_runs_of_one_path_compare(console, server):
+    page = console.page
+    console.goto("magnetic")
+    page.click("#mag-source button[data-value=draw]")
+    _draw_on_dish(console, dx_px=60, dy_px=-30)
+    page.click("#mag-model button[data-value=both]")
+    page.fill("#mag-speed", "6")
+    page.fill("#mag-trials", "1")
+    page.click("#mag-run")
+    first = _run_id(page)
+    expect(page.locator("#mag-seq")).to_contain_text("finished", timeout=60_000)
+    runs = server.api("GET", "/runs", params={"rig": "magnetic", "limit": 2})
+    ids = sorted(r["id"] for r in runs)
+    assert ids[0] == first
+    assert {r["model"] for r in runs} == {"dipole", "fea"}
+    console.goto("runs")
+    for run_id in ids:
+        page.check(f"#runs-table tr[data-run='{run_id}'] input[type=checkbox]")
+    page.click("#compare-btn")
+    table = page.locator("#compare-table tbody tr")
+    expect(table).to_have_count(2)
+    expect(page.locator("#compare-table")).to_contain_text("dipole")
+    expect(page.locator("#compare-table")).to_contain_text("fea")
+    expect(page.locator("#compare-table")).to_contain_text("reference")
+    console.shot("comparison")
+
+
+def test_estop_makes_both_rigs_safe_and_locks_controls_until_reset(console, server):
+    page = console.page
+    console.goto("overview")
+    page.click("#estop")
+    expect(page.locator("#estop-banner")).to_be_visible()
+    health = server.api("GET", "/health")
+    assert health["estop"]["latched"]
+    assert all(r["estop_latched"] for r in health["rigs"].values())
+    for rig in ("magnetic", "soft"):
+        expect(page.locator(f"[data-rig-state='{rig}']")).to_contain_text("SAFE")
+    console.shot("estop-overview")
+    console.goto("magnetic")
+    expect(page.locator("#mag-run")).to_be_disabled()
+    expect(page.locator("#estop")).to_be_visible()
+    console.goto("soft")
+    expect(page.locator("#p-apply")).to_be_disabled()
+    expect(page.locator("#soft-run")).to_be_disabled()
+    # Reset asks first; cancelling keeps the latch.
+    page.click("#estop-reset")
+    expect(page.locator("#confirm")).to_be_visible()
+    page.click("#confirm button[value=cancel]")
+    expect(page.locator("#estop-banner")).to_be_visible()
+    expect(page.locator("#p-apply")).to_be_disabled()
+    page.click("#estop-reset")
+    page.click("#confirm-ok")
+    expect(page.locator("#estop-banner")).to_be_hidden()
+    expect(page.locator("#p-apply")).to_be_enabled()
+    assert not server.api("GET", "/health")["estop"]["latched"]
+
+
+def test_inputs_are_checked_in_the_page_and_refusals_show_the_servers_message(console):
+    page = console.page
+    console.goto("soft")
+    # Checked in the page: nothing is sent.
+    sent = []
+    page.on("request", lambda r: sent.append(r.url) if "/api/soft/pressures" in r.url else None)
+    hi = float(page.get_attribute("#p-num-0", "max"))
+    page.fill("#p-num-0", f"{hi + 50}")
+    page.click("#p-apply")
+    expect(page.locator("#soft-p-msg")).to_contain_text("must be within")
+    assert not sent
+    # Refused by the server: a tip target far outside the workspace; the page shows its words.
+    console.allow(r"status of 4\d\d")
+    for axis, value in (("x", "900"), ("y", "0"), ("z", "900")):
+        page.fill(f"#tip-{axis}", value)
+    with page.expect_response(re.compile(r"/api/soft/tip")) as info:
+        page.click("text=Go (IK)")
+    resp = info.value
+    assert 400 <= resp.status < 500
+    detail = resp.json()["detail"]
+    expect(page.locator("#soft-c-msg")).to_have_text(detail)
+    console.shot("refused-input")
