@@ -26,8 +26,9 @@ the target position and the measured tip position; mean and sample std pool ever
 the reduction is hybrid against pure NN; Welch's t-test compares the pooled per-point errors of the
 two; repeatability over ``trials`` repeated runs is the mean and max deviation from the point-wise
 centroid path and the mean pairwise DTW distance (dtaidistance, sqrt of the summed squared
-Euclidean distances along the warping path, m). Trials differ by the camera's noise and the
-plant's noise stream only (the models are deterministic).
+Euclidean distances along the warping path, m). Every trial starts from a fresh arm at rest and
+differs from the others only by its noise stream (camera noise, pressure ripple); the models are
+deterministic.
 """
 
 from __future__ import annotations
@@ -924,11 +925,21 @@ def format_report(result: Mapping[str, Any]) -> str:
             if isinstance(r, Mapping) and "dtw_m" in r
         ]
         if rep:
-            lines.append("repeatability: centroid deviation mean / max (mm), mean pairwise DTW (m)")
+            lines.append(
+                "repeatability: centroid deviation mean / max (mm), mean pairwise DTW (m)"
+                "   [paper Table 3]"
+            )
             for shape, model, r in rep:
+                paper = PAPER.get(shape, {}).get("repeatability", {}).get(model)
+                ref = (
+                    f"   [{1e3 * paper['centroid_m']:.1f} / {1e3 * paper['max_centroid_m']:.1f}"
+                    f"   {paper['dtw_m']:.4f}]"
+                    if paper
+                    else ""
+                )
                 lines.append(
                     f"  {shape:<10} {model:<9} {r['centroid_deviation_mm']:6.2f} / "
-                    f"{r['max_centroid_deviation_mm']:6.2f}   {r['dtw_m']:.4f}"
+                    f"{r['max_centroid_deviation_mm']:6.2f}   {r['dtw_m']:.4f}{ref}"
                 )
     lines.append("")
     lines.append(
