@@ -22,7 +22,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api import estop, health, jobs, leases, runs
+from server.api import estop, health, jobs, leases, magnetic, runs, soft
 from server.auth import COOKIE, AuthError, LeaseError
 from server.jobs import JobError
 from server.rigs.base import RigBusy
@@ -118,7 +118,7 @@ def create_app(
         ],
     )
     _install_error_handlers(app)
-    for module in (health, estop, leases, runs, jobs):
+    for module in (health, estop, leases, magnetic, soft, runs, jobs):
         app.include_router(module.router, prefix="/api")
     from server.streams import router as ws_router
 

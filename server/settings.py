@@ -25,6 +25,14 @@ class RigModes(BaseModel):
     magnetic: Literal["sim", "hw", "off"]
     soft: Literal["sim", "hw", "off"]
     seed: int
+    magnetic_models: list[str] = Field(min_length=1)
+    magnetic_model: str
+    magnetic_rate_hz: float = Field(gt=0, le=1000)
+    soft_pose_rate_hz: float = Field(gt=0, le=1000)
+    soft_point_period_s: float = Field(gt=0, le=60)
+    soft_settle_s: float = Field(ge=0, le=600)
+    soft_ik_tolerance_m: float = Field(gt=0, le=0.1)
+    soft_checkpoint_dir: str
 
 
 class EStopSettings(BaseModel):

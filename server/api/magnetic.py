@@ -1,0 +1,274 @@
+"""The magnetic rig: live state, target, active model, path runs, stop; field, gradient and
+singularity maps of a model as data."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field, model_validator
+
+from server.api.deps import MagneticLeaseDep, MagneticRigDep, RuntimeDep, ViewerDep
+from server.api.models import RunStarted, Strict
+from server.store import json_safe
+
+router = APIRouter(prefix="/magnetic", tags=["magnetic"])
+
+PathName = Literal["P1", "P2", "P3", "P4", "P5"]
+# Maps: at most this many grid points (pitch >= 1 mm over the 85 mm dish).
+MIN_MAP_PITCH_MM = 1.0
+
+
+class Waypoint(Strict):
+    x_mm: float = Field(ge=-100, le=100)
+    y_mm: float = Field(ge=-100, le=100)
+    heading_deg: float = Field(ge=-3600, le=3600, description="unwrapped heading, deg")
+
+
+class TargetIn(Waypoint):
+    pass
+
+
+class ModelIn(Strict):
+    model: str = Field(min_length=1, max_length=100)
+
+
+class PathRunIn(Strict):
+    path: PathName | None = Field(None, description="a standard path, or None with waypoints")
+    waypoints: list[Waypoint] | None = Field(None, min_length=2, max_length=5000)
+    speed_mm_s: float | None = Field(None, gt=0, le=1000, description="default: configured")
+    model: str | None = Field(None, max_length=100, description="default: the active model")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PathRunIn:
+        if (self.path is None) == (self.waypoints is None):
+            raise ValueError("give exactly one of 'path' (P1–P5) or 'waypoints'")
+        if self.waypoints is not None and self.speed_mm_s is None:
+            raise ValueError("a waypoint path needs speed_mm_s")
+        return self
+
+
+class ModelsOut(BaseModel):
+    models: list[str]
+    active: str
+
+
+class PathOut(BaseModel):
+    name: str
+    duration_s: float
+    hold_s: float
+    waypoints: list[dict[str, float]]
+    samples: list[dict[str, float]]
+
+
+class StoppedOut(BaseModel):
+    run_id: int | None
+
+
+class MapOut(BaseModel):
+    model: str
+    pitch_mm: float
+    points_mm: list[list[float]]
+    coils: int
+    data: dict[str, Any]
+
+
+@router.get("/state", summary="Live state (latest loop snapshot)")
+def state(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
+    version, snap = rig.state.get()
+    return json_safe({"seq": version, "state": snap, "status": rig.status()})
+
+
+@router.get("/models", response_model=ModelsOut, summary="Field models offered, and the active")
+def models(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
+    return {"models": rig.model_names(), "active": rig.model_name}
+
+
+@router.put("/model", response_model=ModelsOut, summary="Choose the active field model")
+def set_model(body: ModelIn, rig: MagneticRigDep, _lease: MagneticLeaseDep) -> dict[str, Any]:
+    rig.require_ready()
+    rig.set_model(body.model)
+    return {"models": rig.model_names(), "active": rig.model_name}
+
+
+@router.put("/target", summary="Hold the needle at a pose")
+def set_target(body: TargetIn, rig: MagneticRigDep, _lease: MagneticLeaseDep) -> dict[str, Any]:
+    rig.set_target(body.x_mm * 1e-3, body.y_mm * 1e-3, np.radians(body.heading_deg))
+    return {"target": body.model_dump()}
+
+
+def _path(rig, body_path, waypoints, speed_mm_s):
+    wp = None
+    if waypoints is not None:
+        wp = np.array(
+            [[w.x_mm * 1e-3, w.y_mm * 1e-3, np.radians(w.heading_deg)] for w in waypoints]
+        )
+    speed = None if speed_mm_s is None else speed_mm_s * 1e-3
+    return rig.build_path(body_path, wp, speed)
+
+
+@router.post(
+    "/runs",
+    response_model=RunStarted,
+    status_code=201,
+    summary="Start a path run (P1–P5 or waypoints) with a model",
+    responses={409: {"description": "a run is in progress or the e-stop is latched"}},
+)
+def start_run(
+    body: PathRunIn, rig: MagneticRigDep, runtime: RuntimeDep, _lease: MagneticLeaseDep
+) -> dict[str, Any]:
+    rig.require_ready()
+    model = body.model or rig.model_name
+    if model not in rig.model_names():
+        raise ValueError(f"unknown model {model!r}; expected one of {rig.model_names()}")
+    if body.waypoints is not None and len(body.waypoints) > runtime.settings.max_path_points:
+        raise ValueError(f"at most {runtime.settings.max_path_points} waypoints")
+    path = _path(rig, body.path, body.waypoints, body.speed_mm_s)
+    run_id = rig.start_path_run(path, model, {"speed_mm_s": body.speed_mm_s})
+    return {
+        "run_id": run_id,
+        "rig": "magnetic",
+        "kind": "path",
+        "model": model,
+        "path": path.name,
+        "n_points": len(path.waypoints),
+        "duration_s": path.duration,
+    }
+
+
+@router.post("/stop", response_model=StoppedOut, summary="Stop the run; hold where it is")
+def stop(rig: MagneticRigDep, _lease: MagneticLeaseDep) -> dict[str, Any]:
+    return {"run_id": rig.stop_run()}
+
+
+@router.get("/paths/{name}", response_model=PathOut, summary="A standard path's geometry")
+def path_geometry(
+    name: PathName,
+    rig: MagneticRigDep,
+    _who: ViewerDep,
+    speed_mm_s: Annotated[float | None, Query(gt=0, le=1000, allow_inf_nan=False)] = None,
+    samples: Annotated[int, Query(ge=2, le=5000)] = 200,
+) -> dict[str, Any]:
+    path = _path(rig, name, None, speed_mm_s)
+    t = np.linspace(0.0, path.duration, samples)
+
+    def rows(a: np.ndarray) -> list[dict[str, float]]:
+        return [
+            {"x_mm": p[0] * 1e3, "y_mm": p[1] * 1e3, "heading_deg": float(np.degrees(p[2]))}
+            for p in a
+        ]
+
+    return {
+        "name": path.name,
+        "duration_s": path.duration,
+        "hold_s": path.hold,
+        "waypoints": rows(path.waypoints),
+        "samples": [{"t_s": float(tk), **r} for tk, r in zip(t, rows(path.sample(t)), strict=True)],
+    }
+
+
+def _grid(rig, pitch_mm: float) -> np.ndarray:
+    return rig.map_points(pitch_mm * 1e-3)
+
+
+def _model(rig, name: str | None):
+    name = name or rig.model_name
+    if name not in rig.models:
+        raise ValueError(f"unknown model {name!r}; expected one of {rig.model_names()}")
+    return name, rig.models[name]
+
+
+PitchQ = Annotated[float, Query(ge=MIN_MAP_PITCH_MM, le=20, allow_inf_nan=False)]
+ModelQ = Annotated[str | None, Query(max_length=100)]
+
+
+@router.get("/maps/field", response_model=MapOut, summary="Field per ampere of each coil")
+def field_map(
+    rig: MagneticRigDep,
+    _who: ViewerDep,
+    model: ModelQ = None,
+    pitch_mm: PitchQ = 2.0,
+    currents_a: Annotated[
+        list[float] | None, Query(description="one per coil: also the total field", max_length=16)
+    ] = None,
+) -> dict[str, Any]:
+    name, m = _model(rig, model)
+    pts = _grid(rig, pitch_mm)
+    b = m.field(pts)  # (n, coils, 3) T/A
+    data: dict[str, Any] = {"b_per_a_mt": (b[..., :2] * 1e3).round(6).tolist()}
+    if currents_a is not None:
+        cur = np.asarray(currents_a, float)
+        if cur.shape != (m.n_coils,) or not np.all(np.isfinite(cur)):
+            raise ValueError(f"currents_a must be {m.n_coils} finite numbers, got {currents_a}")
+        total = np.einsum("nkc,k->nc", b, cur)
+        data["b_mt"] = (total[:, :2] * 1e3).round(6).tolist()
+        data["b_magnitude_mt"] = (np.linalg.norm(total, axis=1) * 1e3).round(6).tolist()
+    return {
+        "model": name,
+        "pitch_mm": pitch_mm,
+        "points_mm": (pts * 1e3).round(4).tolist(),
+        "coils": m.n_coils,
+        "data": data,
+    }
+
+
+@router.get("/maps/gradient", response_model=MapOut, summary="In-plane gradient per ampere")
+def gradient_map(
+    rig: MagneticRigDep, _who: ViewerDep, model: ModelQ = None, pitch_mm: PitchQ = 2.0
+) -> dict[str, Any]:
+    name, m = _model(rig, model)
+    pts = _grid(rig, pitch_mm)
+    _b, g = m.field_and_gradient(pts)  # (n, coils, 3, 3) T/(A·m)
+    # The in-plane block dB_i/dx_j (i, j in x, y), T/(A·m) per coil.
+    gp = g[:, :, :2, :2].reshape(len(pts), m.n_coils, 4)
+    return {
+        "model": name,
+        "pitch_mm": pitch_mm,
+        "points_mm": (pts * 1e3).round(4).tolist(),
+        "coils": m.n_coils,
+        "data": {
+            "components": ["dbx_dx", "dbx_dy", "dby_dx", "dby_dy"],
+            "gradient_t_per_a_m": gp.round(9).tolist(),
+        },
+    }
+
+
+@router.get(
+    "/maps/singularity", response_model=MapOut, summary="cond(α_{B,F}) over the dish at a heading"
+)
+def singularity(
+    rig: MagneticRigDep,
+    _who: ViewerDep,
+    model: ModelQ = None,
+    pitch_mm: PitchQ = 2.0,
+    heading_deg: Annotated[float, Query(ge=-360, le=360, allow_inf_nan=False)] = 0.0,
+) -> dict[str, Any]:
+    from controllers.magnetic.singularity import singularity_map
+
+    name, m = _model(rig, model)
+    pts = _grid(rig, pitch_mm)
+    mag = rig.config["magnetic"]
+    smap = singularity_map(
+        m,
+        pts,
+        np.array([np.radians(heading_deg)]),
+        float(mag["agent"]["moment"]),
+        float(mag["agent"]["length"]),
+        int(mag["agent"]["voxels"]),
+        float(mag["singularity"]["threshold"]),
+    )
+    cond = smap.condition[:, 0]
+    return {
+        "model": name,
+        "pitch_mm": pitch_mm,
+        "points_mm": (pts * 1e3).round(4).tolist(),
+        "coils": m.n_coils,
+        "data": {
+            "heading_deg": heading_deg,
+            "threshold": smap.threshold,
+            "log10_condition": json_safe(np.log10(cond).round(4)),
+            "singular": smap.singular[:, 0].tolist(),
+            "singular_fraction": smap.fraction,
+        },
+    }

@@ -1,0 +1,174 @@
+"""The soft arm: live state, pressures, CC parameters, tip target (IK), trajectory runs, stop."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from fastapi import APIRouter
+from pydantic import BaseModel, Field, model_validator
+
+from server.api.deps import RuntimeDep, SoftLeaseDep, SoftRigDep, ViewerDep
+from server.api.models import RunStarted, Strict
+from server.rigs.soft_rig import cc_edge
+from server.store import json_safe
+
+router = APIRouter(prefix="/soft", tags=["soft"])
+
+Shape = Literal["rectangle", "triangle", "circle", "helix", "obstacle"]
+
+
+class PressuresIn(Strict):
+    pressures_kpa: list[float | None] = Field(
+        min_length=2,
+        max_length=2,
+        description="absolute set pressure per segment (C1, C2), kPa; null = chamber idle",
+    )
+
+
+class Segment(Strict):
+    alpha_deg: float = Field(ge=-180, le=180, description="bending-plane angle")
+    theta_deg: float = Field(ge=0, le=180, description="bending angle")
+    length_mm: float = Field(gt=0, le=2000, description="arc length")
+
+
+class CCIn(Strict):
+    segments: list[Segment] = Field(min_length=2, max_length=2)
+
+
+class Point(Strict):
+    x_mm: float = Field(ge=-2000, le=2000)
+    y_mm: float = Field(ge=-2000, le=2000)
+    z_mm: float = Field(ge=-2000, le=2000)
+
+
+class TrajectoryIn(Strict):
+    shape: Shape | None = Field(None, description="a paper shape, or None with points")
+    points: list[Point] | None = Field(None, min_length=1, max_length=5000)
+    model: Literal["cc", "nn", "hybrid"] = "cc"
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TrajectoryIn:
+        if (self.shape is None) == (self.points is None):
+            raise ValueError("give exactly one of 'shape' or 'points'")
+        return self
+
+
+class CommandOut(BaseModel):
+    c1_steps: list[int]
+    c2_counts: list[int]
+    pressures_kpa: list[float]
+    cc: list[dict[str, float]] | None = None
+
+
+class ModelsOut(BaseModel):
+    models: list[str]
+
+
+class StoppedOut(BaseModel):
+    run_id: int | None
+
+
+def _out(cmd: dict[str, Any]) -> dict[str, Any]:
+    out = {
+        "c1_steps": [int(v) for v in cmd["c1_steps"]],
+        "c2_counts": [int(v) for v in cmd["c2_counts"]],
+        "pressures_kpa": (np.asarray(cmd["pressures_pa"]) / 1e3).tolist(),
+    }
+    if "q" in cmd:
+        out["cc"] = cc_edge(cmd["q"])
+    return out
+
+
+@router.get("/state", summary="Live state (latest loop snapshot)")
+def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    version, snap = rig.state.get()
+    return json_safe({"seq": version, "state": snap, "status": rig.status()})
+
+
+@router.get("/models", response_model=ModelsOut, summary="Inverse models available")
+def models(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    return {"models": rig.model_names()}
+
+
+@router.put("/pressures", summary="Set chamber pressures (kPa absolute, within limits)")
+def set_pressures(body: PressuresIn, rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
+    p = np.array([np.nan if v is None else v * 1e3 for v in body.pressures_kpa])
+    rig.set_pressures(p)
+    return {"pressures_kpa": body.pressures_kpa}
+
+
+@router.put("/cc", response_model=CommandOut, summary="Command CC parameters (α, θ, L)")
+def set_cc(body: CCIn, rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
+    q = np.array(
+        [
+            v
+            for s in body.segments
+            for v in (np.radians(s.alpha_deg), np.radians(s.theta_deg), s.length_mm * 1e-3)
+        ]
+    )
+    return _out(rig.set_cc(q))
+
+
+@router.put("/tip_target", response_model=CommandOut, summary="Move the tip to a point (CC IK)")
+def set_tip_target(body: Point, rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
+    target = np.array([body.x_mm, body.y_mm, body.z_mm]) * 1e-3
+    return _out(rig.set_tip_target(target))
+
+
+@router.get("/shapes/{shape}", summary="A paper shape's target points (base frame, mm)")
+def shape_points(shape: Shape, rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    from server.experiments.soft import target_positions
+
+    pts, _extra = target_positions(shape, rig.config["soft_learning"]["shapes"])
+    return {"shape": shape, "points_mm": (pts * 1e3).round(3).tolist()}
+
+
+@router.post(
+    "/runs",
+    response_model=RunStarted,
+    status_code=201,
+    summary="Run a trajectory (shape or points) with a model",
+    responses={409: {"description": "a run is in progress or the e-stop is latched"}},
+)
+def start_run(
+    body: TrajectoryIn,
+    rig: SoftRigDep,
+    runtime: RuntimeDep,
+    _lease: SoftLeaseDep,
+) -> dict[str, Any]:
+    rig.require_ready()
+    if body.shape is not None:
+        from server.experiments.soft import target_positions
+
+        targets, _extra = target_positions(body.shape, rig.config["soft_learning"]["shapes"])
+        name = body.shape
+    else:
+        if len(body.points) > runtime.settings.max_path_points:
+            raise ValueError(f"at most {runtime.settings.max_path_points} points")
+        targets = np.array([[p.x_mm, p.y_mm, p.z_mm] for p in body.points]) * 1e-3
+        name = "user"
+    plan = rig.plan(name, targets, body.model)
+    run_id = rig.start_trajectory_run(
+        plan, body.model, {"source": "shape" if body.shape else "points"}
+    )
+    return {
+        "run_id": run_id,
+        "rig": "soft",
+        "kind": "trajectory",
+        "model": body.model,
+        "path": name,
+        "n_points": len(targets),
+        "duration_s": plan.duration_s,
+    }
+
+
+@router.post("/stop", response_model=StoppedOut, summary="Stop the trajectory run")
+def stop(rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
+    return {"run_id": rig.stop_run()}
+
+
+@router.get("/trajectory", summary="The current trajectory's target points (mm)")
+def trajectory(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    t = rig.plan_targets
+    return {"points_mm": None if t is None else (np.asarray(t) * 1e3).round(3).tolist()}

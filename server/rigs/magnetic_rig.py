@@ -1,0 +1,348 @@
+"""The magnetic rig as the server runs it: the closed loop on its thread, paths, models, runs.
+
+One :class:`~server.loops.magnetic.MagneticLoop` runs on a self-paced :class:`LoopThread` (each
+cycle waits for the next camera frame). Requests never touch the loop object: they queue commands
+(new target, new path run, model change, stop, reset) that the loop thread applies at the start of
+its next cycle, and they read the snapshot the cycle published. Every cycle of a path run is a
+sample row of the run (columns of :func:`server.loops.magnetic.sample_columns`); the run completes
+when the path's duration has elapsed.
+
+Safe state: all driver channels at zero duty (coils at zero current). While held (e-stop) or in
+fault the thread keeps grabbing and localising frames with the coils at zero, so the live pose
+still streams.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from controllers.magnetic.paths import PATH_NAMES, Path, path_from_waypoints, standard_path
+from server.events import EventLog
+from server.loops.magnetic import (
+    STAGES,
+    MagneticLoop,
+    MagneticSample,
+    controller_from_config,
+    path_limits,
+)
+from server.loops.thread import LoopThread
+from server.rigs.base import Rig, RigBusy
+from server.rigs.magnetic import MagneticDevices
+from server.store import RunStore
+
+
+def _pose_mm_deg(p: np.ndarray) -> dict[str, float | None] | None:
+    if not np.all(np.isfinite(p)):
+        return None
+    return {
+        "x_mm": float(p[0] * 1e3),
+        "y_mm": float(p[1] * 1e3),
+        "heading_deg": float(np.degrees(p[2])),
+    }
+
+
+class MagneticRig(Rig):
+    """The four-coil rig (module docstring).
+
+    Parameters
+    ----------
+    devices : MagneticDevices
+        Simulated or hardware drivers and camera (``devices.clock`` paces everything).
+    config : dict
+        The merged configuration.
+    models : list of str
+        Field-model names offered (built when the rig starts, so runs never wait for them).
+    default_model : str
+    nominal_rate_hz : float
+        The camera rate the loop is paced by (for the deadline accounting).
+    """
+
+    name = "magnetic"
+
+    def __init__(
+        self,
+        devices: MagneticDevices,
+        config: Mapping[str, Any],
+        *,
+        models: list[str],
+        default_model: str,
+        nominal_rate_hz: float,
+        store: RunStore,
+        events: EventLog,
+        config_hash: str,
+        seed: int | None,
+    ) -> None:
+        super().__init__(
+            mode=devices.mode, store=store, events=events, config_hash=config_hash, seed=seed
+        )
+        from server.experiments.magnetic import field_model
+
+        if default_model not in models:
+            raise ValueError(f"default model {default_model!r} is not among {models}")
+        self.devices = devices
+        self.config = config
+        self.limits = path_limits(config)
+        self.models: dict[str, Any] = {name: field_model(name, config) for name in models}
+        self.controllers = {name: controller_from_config(config, name) for name in models}
+        self.model_name = default_model
+        self.loop = MagneticLoop(
+            devices, self.controllers[default_model], self.models[default_model], config
+        )
+        self._commands: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._recording: int | None = None
+        self._path_name: str | None = None
+        self._acc = np.zeros(3)  # n, Σ|e_pos|², Σ e_heading² of the recorded run
+        self._last_measured = np.full(3, np.nan)
+        self._last_fault = False
+        self._lock = threading.Lock()
+        self.add_loop(
+            LoopThread(
+                "magnetic.control",
+                self._cycle,
+                devices.clock,
+                period_s=None,
+                nominal_period_s=1.0 / nominal_rate_hz,
+                on_fault=self.on_loop_exception,
+                idle=self._idle,
+            )
+        )
+
+    # ---------------------------------------------------------------- safety
+    def safe(self) -> None:
+        self.devices.drivers.stop()
+
+    def on_reset(self) -> None:
+        self._commands.put(("reset",))
+
+    # ---------------------------------------------------------------- commands (any thread)
+    def model_names(self) -> list[str]:
+        return list(self.models)
+
+    def _check_model(self, model: str) -> None:
+        if model not in self.models:
+            raise ValueError(f"unknown model {model!r}; expected one of {list(self.models)}")
+
+    def set_model(self, model: str) -> None:
+        """Make ``model`` the active model (not during a run)."""
+        self._check_model(model)
+        if self.active_run is not None:
+            raise RigBusy(f"run {self.active_run.id} is in progress; stop it first")
+        self._commands.put(("model", model))
+        self.model_name = model
+
+    def set_target(self, x_m: float, y_m: float, heading_rad: float) -> None:
+        """Hold a fixed pose (not during a run); inside the dish's reachable disc."""
+        self.require_ready()
+        if self.active_run is not None:
+            raise RigBusy(f"run {self.active_run.id} is in progress; stop it first")
+        r_max = self.limits.max_radius
+        if np.hypot(x_m, y_m) > r_max:
+            raise ValueError(
+                f"target ({x_m * 1e3:.1f}, {y_m * 1e3:.1f}) mm is outside the reachable disc "
+                f"r <= {r_max * 1e3:.1f} mm"
+            )
+        self._commands.put(("target", np.array([x_m, y_m, heading_rad], float)))
+
+    def build_path(
+        self,
+        name: str | None,
+        waypoints: np.ndarray | None,
+        speed_m_s: float | None,
+    ) -> Path:
+        """A standard path P1–P5 (at its configured speed, or ``speed_m_s``) or user waypoints
+        (m, m, rad) at ``speed_m_s``; ValueError with the reason if it is not feasible."""
+        paths = self.config["magnetic_control"]["paths"]
+        if name is not None:
+            if name not in PATH_NAMES:
+                raise ValueError(f"unknown path {name!r}; expected one of {list(PATH_NAMES)}")
+            if speed_m_s is None:
+                return standard_path(name, paths, self.limits)
+            from controllers.magnetic.paths import standard_waypoints
+
+            return path_from_waypoints(
+                standard_waypoints(name, paths["geometry"]),
+                speed_m_s,
+                float(np.deg2rad(paths["angular_speed_deg"])),
+                self.limits,
+                hold=float(paths["hold"]),
+                name=name,
+            )
+        if waypoints is None or speed_m_s is None:
+            raise ValueError("a user path needs waypoints and speed_mm_s")
+        return path_from_waypoints(
+            waypoints,
+            speed_m_s,
+            float(np.deg2rad(paths["angular_speed_deg"])),
+            self.limits,
+            hold=float(paths["hold"]),
+            name="user",
+        )
+
+    def start_path_run(self, path: Path, model: str, params: dict[str, Any]) -> int:
+        """Record a run of ``path`` with ``model``; returns the run id."""
+        self.require_ready()
+        self._check_model(model)
+        run_id = self.open_run(
+            kind="path",
+            model=model,
+            path=path.name,
+            params={
+                **params,
+                "duration_s": path.duration,
+                "waypoints_m_rad": path.waypoints.tolist(),
+                "gains": dict(self.config["magnetic_control"]["models"][model.split(":")[0]]),
+            },
+            columns=self.loop.columns,
+        )
+        self.model_name = model
+        self._commands.put(("path", run_id, path, model))
+        return run_id
+
+    def stop_run(self) -> int | None:
+        """End the run (outcome "stopped") and hold the needle where it is."""
+        ended = self.close_run("stopped", self._summary())
+        self._commands.put(("hold_here",))
+        return ended
+
+    # ---------------------------------------------------------------- loop thread
+    def _apply_commands(self) -> None:
+        while True:
+            try:
+                cmd = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            kind = cmd[0]
+            if kind == "model":
+                self.loop.model = self.models[cmd[1]]
+                self.loop.controller = self.controllers[cmd[1]]
+                self.loop.controller.reset()
+            elif kind == "target":
+                self.loop.set_target(cmd[1])
+            elif kind == "path":
+                _, run_id, path, model = cmd
+                self.loop.model = self.models[model]
+                self.loop.controller = self.controllers[model]
+                self.loop.reset()
+                self.loop.set_path(path)
+                run = self.active_run
+                if run is not None and run.id == run_id:
+                    self._recording = run_id
+                    self._path_name = path.name
+                    self._acc[:] = 0.0
+            elif kind in ("hold_here", "reset"):
+                if kind == "reset":
+                    self.loop.reset()
+                self._recording = None
+                here = self._last_measured
+                if np.all(np.isfinite(here)):
+                    self.loop.set_target(here)
+                else:
+                    self.loop.set_target(np.zeros(3))
+
+    def _cycle(self) -> dict[str, Any]:
+        self._apply_commands()
+        s = self.loop.cycle()
+        if s.found:
+            self._last_measured = s.measured
+        run = self.active_run
+        if run is not None and self._recording == run.id:
+            self.record(s.row())
+            if s.found:
+                e = s.measured - s.target
+                self._acc += (1.0, e[0] ** 2 + e[1] ** 2, float(np.angle(np.exp(1j * e[2]))) ** 2)
+            if self.loop.fault and not self._last_fault:
+                self.close_run("fault", {**self._summary(), "fault": self.loop.fault_reason})
+                self.events.emit("error", self.name, f"loop fault: {self.loop.fault_reason}")
+                self._recording = None
+            elif self.loop.path_done:
+                self.close_run("completed", self._summary())
+                self._recording = None
+        elif self.loop.fault and not self._last_fault:
+            self.events.emit("error", self.name, f"loop fault: {self.loop.fault_reason}")
+        self._last_fault = self.loop.fault
+        return self._snapshot(s)
+
+    def _idle(self) -> dict[str, Any]:
+        """Held or faulted: coils at zero, frames still localised for the live view."""
+        self.devices.drivers.stop()
+        frame = self.devices.camera.grab()
+        pose = self.loop.localiser(frame.image)
+        measured = (
+            np.array([pose.position[0], pose.position[1], pose.heading])
+            if pose.found
+            else np.full(3, np.nan)
+        )
+        if pose.found:
+            self._last_measured = measured
+        truth = self.devices.truth
+        true = np.full(3, np.nan)
+        if truth is not None:
+            p, h = truth.true_pose()
+            true = np.array([p[0], p[1], h])
+        n = self.devices.drivers.n_channels
+        return {
+            "t_s": float(frame.t_exposure),
+            "frame": int(frame.index),
+            "model": self.model_name,
+            "run_id": None,
+            "path": None,
+            "progress": None,
+            "target": None,
+            "measured": _pose_mm_deg(measured),
+            "true": _pose_mm_deg(true),
+            "found": bool(pose.found),
+            "currents_cmd_a": [0.0] * n,
+            "currents_meas_a": np.asarray(self.devices.drivers.read_currents(), float).tolist(),
+            "duties": [0] * n,
+            "saturated": False,
+            "energised": False,
+            "fault": self.loop.fault_reason or None,
+            "timing_ms": None,
+        }
+
+    def _summary(self) -> dict[str, Any]:
+        n, se_pos, se_head = self._acc
+        if n == 0:
+            return {"samples_scored": 0}
+        return {
+            "samples_scored": int(n),
+            "position_rms_mm": float(np.sqrt(se_pos / n) * 1e3),
+            "heading_rms_deg": float(np.degrees(np.sqrt(se_head / n))),
+        }
+
+    def _snapshot(self, s: MagneticSample) -> dict[str, Any]:
+        path = self.loop.path
+        run = self.active_run
+        progress = None
+        if path is not None and path.duration > 0:
+            progress = float(min(1.0, self.loop.elapsed() / path.duration))
+        return {
+            "t_s": float(s.t),
+            "frame": int(s.frame),
+            "model": self.model_name,
+            "run_id": run.id if run is not None and self._recording == run.id else None,
+            "path": path.name if path is not None else None,
+            "progress": progress,
+            "target": _pose_mm_deg(s.target),
+            "measured": _pose_mm_deg(s.measured),
+            "true": _pose_mm_deg(s.true),
+            "found": bool(s.found),
+            "currents_cmd_a": s.currents_cmd.tolist(),
+            "currents_meas_a": s.currents_meas.tolist(),
+            "duties": s.duties.tolist(),
+            "saturated": bool(s.saturated),
+            "energised": not s.fault,
+            "fault": self.loop.fault_reason or None,
+            "timing_ms": {k: float(v * 1e3) for k, v in zip(STAGES, s.timing, strict=True)},
+        }
+
+    # ---------------------------------------------------------------- maps (any thread)
+    def map_points(self, pitch_m: float) -> np.ndarray:
+        from controllers.magnetic.singularity import disc_grid
+
+        return disc_grid(float(self.config["magnetic"]["dish"]["radius"]), pitch_m)

@@ -1,0 +1,486 @@
+"""The soft arm as the server runs it: the 100 Hz pressure loop, the pose/trajectory loop, runs.
+
+Two loop threads:
+
+- ``soft.pressure`` runs :class:`~server.loops.pressure.PressureLoop` at its configured rate
+  (100 Hz): set-points reach it through the loop's own thread-safe ``set_setpoints`` (which is
+  also the one place pressure limits are enforced);
+- ``soft.arm`` runs at the pose camera's rate: it steps a trajectory run (tendon motor targets and
+  chamber set-points per point), reads the tip pose, records the run's samples and publishes the
+  rig's live state (pressures, tip pose, motors, backbone, trajectory progress).
+
+Commands (CC parameters, a tip target through the CC IK, a trajectory through a model) turn
+CC parameters q = (α1, θ1, L1, α2, θ2, L2) into motor positions
+(:func:`controllers.soft.tendons.motor_commands`) and per-segment set pressures from the bellows'
+length calibration (:func:`controllers.soft.bellows.pressure_for_length`).
+
+Models of a trajectory run: ``"cc"`` — the full CC inverse kinematics on each point's position;
+``"nn"`` / ``"hybrid"`` — the learned inverse models (pure network, CC prior + network) from
+their checkpoints (``<soft_checkpoint_dir>/<name>.pt``, written by ``softmag experiment soft``),
+fed each point's position with the orientation the CC solution has there.
+
+Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``), motors holding.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.soft.arm import ArmParams, arm_params_from_config
+from controllers.soft.bellows import pressure_for_length
+from controllers.soft.ik import solve_ik
+from controllers.soft.pcc import forward
+from controllers.soft.pose import pose_from_transform
+from controllers.soft.tendons import motor_commands
+from server.events import EventLog
+from server.loops.pressure import (
+    PressureLoop,
+    PressureStatus,
+    pressure_loop_params_from_config,
+)
+from server.loops.thread import LatestCell, LoopThread
+from server.rigs.base import Rig, RigBusy
+from server.rigs.soft import SoftDevices
+from server.store import RunStore
+
+MODELS = ("cc", "nn", "hybrid")
+COLUMNS = [
+    "t_s",
+    "point",
+    "target_x_m",
+    "target_y_m",
+    "target_z_m",
+    "x_m",
+    "y_m",
+    "z_m",
+    "yaw_rad",
+    "pitch_rad",
+    "roll_rad",
+    "setpoint_c1_pa",
+    "setpoint_c2_pa",
+    "pressure_c1_pa",
+    "pressure_c2_pa",
+]
+
+
+def cc_edge(q: np.ndarray) -> list[dict[str, float]]:
+    """CC parameters (6,) in edge units, one dict per segment."""
+    return [
+        {
+            "alpha_deg": float(np.degrees(q[3 * i])),
+            "theta_deg": float(np.degrees(q[3 * i + 1])),
+            "length_mm": float(q[3 * i + 2] * 1e3),
+        }
+        for i in range(len(q) // 3)
+    ]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Commands of a trajectory: per point the CC parameters, motor targets and pressures."""
+
+    name: str
+    targets: np.ndarray  # (n, 3) m
+    q: np.ndarray  # (n, 6)
+    c1_steps: np.ndarray  # (n, 4) int
+    c2_counts: np.ndarray  # (n, 4) int
+    pressures_pa: np.ndarray  # (n, 2)
+    point_period_s: float
+    settle_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.targets) * self.point_period_s + self.settle_s
+
+
+class SoftRig(Rig):
+    """The two-segment soft arm (module docstring)."""
+
+    name = "soft"
+
+    def __init__(
+        self,
+        devices: SoftDevices,
+        config: Mapping[str, Any],
+        *,
+        pose_rate_hz: float,
+        point_period_s: float,
+        settle_s: float,
+        checkpoint_dir: str,
+        ik_tolerance_m: float,
+        safe_vent: bool,
+        store: RunStore,
+        events: EventLog,
+        config_hash: str,
+        seed: int | None,
+    ) -> None:
+        super().__init__(
+            mode=devices.mode, store=store, events=events, config_hash=config_hash, seed=seed
+        )
+        if not (np.isfinite(pose_rate_hz) and pose_rate_hz > 0):
+            raise ValueError(f"pose_rate_hz must be > 0, got {pose_rate_hz}")
+        if not (np.isfinite(point_period_s) and point_period_s > 0):
+            raise ValueError(f"point_period_s must be > 0, got {point_period_s}")
+        self.devices = devices
+        self.config = config
+        self.params: ArmParams = arm_params_from_config(config["soft"])
+        self.pressure_params = pressure_loop_params_from_config(config["soft_control"])
+        self.pressure = PressureLoop(devices.pneumatics, self.pressure_params, devices.clock)
+        self.point_period_s = float(point_period_s)
+        self.settle_s = float(settle_s)
+        self.checkpoint_dir = Path(checkpoint_dir).expanduser()
+        self.safe_vent = bool(safe_vent)
+        self.ik_tolerance_m = float(ik_tolerance_m)
+        self._learned: dict[str, Any] = {}
+        self._commands: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._plan: Plan | None = None
+        self._plan_t0: float | None = None
+        self._point = -1
+        self._recording: int | None = None
+        self._acc = np.zeros(2)  # n, Σ|e|²
+        self._q_cmd: np.ndarray | None = None
+        self._idle_status: PressureStatus | None = None
+        self._lock = threading.Lock()
+        self.pressure_state: LatestCell[Any] = LatestCell()
+        rate = self.pressure.rate_hz
+        self.add_loop(
+            LoopThread(
+                "soft.pressure",
+                self.pressure.cycle,
+                devices.clock,
+                period_s=1.0 / rate,
+                on_fault=self.on_loop_exception,
+                idle=self._pressure_idle,
+            ),
+            publishes_state=False,
+        )
+        self.loops["soft.pressure"].snapshots = self.pressure_state
+        self.add_loop(
+            LoopThread(
+                "soft.arm",
+                self._arm_cycle,
+                devices.clock,
+                period_s=1.0 / pose_rate_hz,
+                on_fault=self.on_loop_exception,
+                idle=self._arm_idle,
+            )
+        )
+
+    # ---------------------------------------------------------------- safety
+    def safe(self) -> None:
+        self.devices.pneumatics.safe(vent=self.safe_vent)
+        self.devices.motors.stop()
+
+    def on_reset(self) -> None:
+        # Nothing re-inflates on its own after a reset: chambers idle until a new set-point.
+        self.pressure.set_setpoints(np.full(self.pressure.n, np.nan))
+        self.pressure.clear_fault()
+        self._commands.put(("clear",))
+
+    def _pressure_idle(self) -> Any:
+        """Held or faulted: pumps off, valves per policy; the readings still update."""
+        pn = self.devices.pneumatics
+        pn.safe(vent=self.safe_vent)
+        try:
+            readings = np.asarray(pn.read_pressures(), float)
+        except (OSError, TimeoutError, ValueError):
+            readings = np.full(pn.n_chambers, np.nan)
+        self._idle_status = PressureStatus(
+            t=self.devices.clock.now(),
+            setpoints=np.full(pn.n_chambers, np.nan),
+            readings=readings,
+            pump=np.zeros(pn.n_chambers),
+            vent=np.full(pn.n_chambers, self.safe_vent),
+            fault="safe state",
+            cycles=self.pressure.status().cycles,
+        )
+        return self._idle_status
+
+    def _pressure_status(self) -> Any:
+        loop = self.loops["soft.pressure"]
+        if (loop.held or loop.faulted) and self._idle_status is not None:
+            return self._idle_status
+        return self.pressure.status()
+
+    # ---------------------------------------------------------------- commands (any thread)
+    def _ready(self) -> None:
+        self.require_ready()
+        if self.active_run is not None:
+            raise RigBusy(f"run {self.active_run.id} is in progress on rig 'soft'; stop it first")
+
+    def check_q(self, q: np.ndarray) -> np.ndarray:
+        """CC parameters (n, 6) within the joint limits; ValueError naming the first violation."""
+        q = np.atleast_2d(np.asarray(q, float))
+        lim = self.params.limits
+        for i in range(self.params.n_segments):
+            theta, length = q[:, 3 * i + 1], q[:, 3 * i + 2]
+            if np.any(theta < 0) or np.any(theta > lim.theta_max[i]):
+                raise ValueError(
+                    f"segment {i + 1}: theta must be in [0, {np.degrees(lim.theta_max[i]):.1f}] "
+                    f"deg, got {np.degrees(theta[(theta < 0) | (theta > lim.theta_max[i])][0]):.2f}"
+                )
+            if np.any(length < lim.length_min[i]) or np.any(length > lim.length_max[i]):
+                bad = length[(length < lim.length_min[i]) | (length > lim.length_max[i])][0]
+                raise ValueError(
+                    f"segment {i + 1}: length must be in [{lim.length_min[i] * 1e3:.1f}, "
+                    f"{lim.length_max[i] * 1e3:.1f}] mm, got {bad * 1e3:.1f} mm"
+                )
+        return q
+
+    def commands_for(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Motor positions (n, 4), (n, 4) and set pressures (n, 2) Pa for CC parameters (n, 6)."""
+        q = self.check_q(q)
+        c1, c2 = motor_commands(q, self.params)
+        pressures = np.stack(
+            [
+                pressure_for_length(q[:, 3 * i + 2], seg, clip=True)
+                for i, seg in enumerate(self.params.segments)
+            ],
+            axis=-1,
+        )
+        lo, hi = self.pressure_params.setpoint_limits
+        return c1, c2, np.clip(pressures, lo, hi)
+
+    def set_pressures(self, pressures_pa: np.ndarray) -> None:
+        """Per-segment absolute set-points, Pa (NaN = idle); limits enforced by the loop."""
+        self._ready()
+        self.pressure.set_setpoints(np.asarray(pressures_pa, float))
+
+    def set_cc(self, q: np.ndarray) -> dict[str, Any]:
+        """Command CC parameters (6,) now: motors and pressures."""
+        self._ready()
+        c1, c2, p = self.commands_for(q)
+        self._commands.put(("pose", np.asarray(q, float).reshape(6), c1[0], c2[0], p[0]))
+        return {"c1_steps": c1[0].tolist(), "c2_counts": c2[0].tolist(), "pressures_pa": p[0]}
+
+    def ik(self, targets_m: np.ndarray) -> np.ndarray:
+        """CC parameters reaching tip positions (n, 3) m (position-weighted CC IK); ValueError
+        for a point the CC model cannot reach within the IK tolerance."""
+        targets = np.atleast_2d(np.asarray(targets_m, float))
+        ik = self.params.ik
+        poses = np.column_stack([targets, np.zeros((len(targets), 3))])
+        result = solve_ik(
+            poses,
+            None,
+            self.params,
+            weights=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0),
+            tol=ik.tol_position,
+            max_iter=ik.max_iter,
+            tol_orientation=np.inf,
+            damping=ik.damping,
+            orientation_scale=ik.orientation_scale,
+            restarts=ik.restarts,
+            seed=ik.restart_seed,
+        )
+        bad = np.flatnonzero(result.position_error > self.ik_tolerance_m)
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(
+                f"point {k} ({', '.join(f'{v * 1e3:.1f}' for v in targets[k])}) mm is outside "
+                f"the arm's workspace (closest reach {result.position_error[k] * 1e3:.1f} mm away)"
+            )
+        return result.q
+
+    def set_tip_target(self, target_m: np.ndarray) -> dict[str, Any]:
+        """Command the CC IK solution for a tip position (3,) m."""
+        self._ready()
+        q = self.ik(np.asarray(target_m, float).reshape(1, 3))[0]
+        out = self.set_cc(q)
+        return {**out, "q": q}
+
+    def model_names(self) -> list[str]:
+        return [m for m in MODELS if m == "cc" or (self.checkpoint_dir / f"{m}.pt").is_file()]
+
+    def _model_q(self, model: str, targets: np.ndarray) -> np.ndarray:
+        q_cc = self.ik(targets)
+        if model == "cc":
+            return q_cc
+        if model not in MODELS:
+            raise ValueError(f"unknown model {model!r}; expected one of {list(MODELS)}")
+        learned = self._learned.get(model)
+        if learned is None:
+            path = self.checkpoint_dir / f"{model}.pt"
+            if not path.is_file():
+                raise ValueError(
+                    f"model {model!r} has no checkpoint at {path}; train it first "
+                    "(softmag experiment soft, or the soft_experiment job)"
+                )
+            from server.experiments.soft import feasible, load_model
+
+            learned, _meta = load_model(path, self.config)
+            self._learned[model] = (learned, feasible)
+            learned = self._learned[model]
+        net, feasible = learned
+        # The networks take full poses: the position asked, the orientation CC has there.
+        poses = np.column_stack([targets, pose_from_transform(forward(q_cc))[:, 3:]])
+        return feasible(net(poses), self.params)
+
+    def plan(self, name: str, targets_m: np.ndarray, model: str) -> Plan:
+        """The commands of a trajectory through ``model``; ValueError if infeasible."""
+        targets = np.atleast_2d(np.asarray(targets_m, float))
+        if targets.ndim != 2 or targets.shape[1] != 3 or len(targets) < 1:
+            raise ValueError(f"targets must have shape (n, 3), got {targets.shape}")
+        q = self._model_q(model, targets)
+        c1, c2, p = self.commands_for(q)
+        return Plan(
+            name=name,
+            targets=targets,
+            q=q,
+            c1_steps=c1,
+            c2_counts=c2,
+            pressures_pa=p,
+            point_period_s=self.point_period_s,
+            settle_s=self.settle_s,
+        )
+
+    def start_trajectory_run(self, plan: Plan, model: str, params: dict[str, Any]) -> int:
+        self._ready()
+        run_id = self.open_run(
+            kind="trajectory",
+            model=model,
+            path=plan.name,
+            params={
+                **params,
+                "points": len(plan.targets),
+                "point_period_s": plan.point_period_s,
+                "settle_s": plan.settle_s,
+                "targets_m": plan.targets.tolist(),
+            },
+            columns=COLUMNS,
+        )
+        self._commands.put(("plan", run_id, plan))
+        return run_id
+
+    def stop_run(self) -> int | None:
+        """End the run ("stopped"); the arm holds its last command."""
+        ended = self.close_run("stopped", self._summary())
+        self._commands.put(("clear",))
+        return ended
+
+    @property
+    def plan_targets(self) -> np.ndarray | None:
+        plan = self._plan
+        return None if plan is None else plan.targets
+
+    # ---------------------------------------------------------------- arm loop thread
+    def _command(self, c1: np.ndarray, c2: np.ndarray, p: np.ndarray) -> None:
+        self.devices.motors.move_to(np.asarray(c1, np.int64), np.asarray(c2, np.int64))
+        self.pressure.set_setpoints(p)
+
+    def _apply_commands(self, now: float) -> None:
+        while True:
+            try:
+                cmd = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            if cmd[0] == "pose":
+                _, q, c1, c2, p = cmd
+                self._plan = None
+                self._q_cmd = q
+                self._command(c1, c2, p)
+            elif cmd[0] == "plan":
+                _, run_id, plan = cmd
+                run = self.active_run
+                if run is not None and run.id == run_id:
+                    self._plan, self._plan_t0, self._point = plan, now, -1
+                    self._recording = run_id
+                    self._acc[:] = 0.0
+            elif cmd[0] == "clear":
+                self._plan = None
+                self._recording = None
+
+    def _arm_cycle(self) -> dict[str, Any]:
+        now = self.devices.clock.now()
+        self._apply_commands(now)
+        plan, target = self._plan, None
+        if plan is not None and self._plan_t0 is not None:
+            k = min(int((now - self._plan_t0) / plan.point_period_s), len(plan.targets) - 1)
+            if k != self._point:
+                self._point = k
+                self._q_cmd = plan.q[k]
+                self._command(plan.c1_steps[k], plan.c2_counts[k], plan.pressures_pa[k])
+            target = plan.targets[self._point]
+        reading = self.devices.camera.read_pose()
+        status = self._pressure_status()
+        run = self.active_run
+        if run is not None and self._recording == run.id and plan is not None:
+            pos = reading.position if reading is not None else np.full(3, np.nan)
+            eul = reading.euler_zyx if reading is not None else np.full(3, np.nan)
+            self.record(
+                np.concatenate(
+                    [
+                        [now - self._plan_t0, self._point],
+                        target,
+                        pos,
+                        eul,
+                        status.setpoints,
+                        status.readings,
+                    ]
+                )
+            )
+            if reading is not None:
+                self._acc += (1.0, float(np.sum((pos - target) ** 2)))
+            if now - self._plan_t0 >= plan.duration_s:
+                self.close_run("completed", self._summary())
+                self._recording = None
+        return self._snapshot(now, reading, status, target)
+
+    def _arm_idle(self) -> dict[str, Any]:
+        self.devices.motors.stop()
+        now = self.devices.clock.now()
+        reading = self.devices.camera.read_pose()
+        return self._snapshot(now, reading, self._pressure_status(), None)
+
+    def _summary(self) -> dict[str, Any]:
+        n, se = self._acc
+        if n == 0:
+            return {"samples_scored": 0}
+        return {"samples_scored": int(n), "position_rms_mm": float(np.sqrt(se / n) * 1e3)}
+
+    def _snapshot(self, now: float, reading: Any, status: Any, target: Any) -> dict[str, Any]:
+        c1, c2 = self.devices.motors.positions()
+        backbone = None
+        if callable(self.devices.backbone):
+            backbone = (np.asarray(self.devices.backbone(), float) * 1e3).round(2).tolist()
+        tip = None
+        if reading is not None:
+            tip = {
+                "x_mm": float(reading.position[0] * 1e3),
+                "y_mm": float(reading.position[1] * 1e3),
+                "z_mm": float(reading.position[2] * 1e3),
+                "yaw_deg": float(np.degrees(reading.euler_zyx[0])),
+                "pitch_deg": float(np.degrees(reading.euler_zyx[1])),
+                "roll_deg": float(np.degrees(reading.euler_zyx[2])),
+            }
+        plan, run = self._plan, self.active_run
+        progress = None
+        if plan is not None and self._plan_t0 is not None:
+            progress = float(min(1.0, (now - self._plan_t0) / plan.duration_s))
+        q = self._q_cmd
+        return {
+            "t_s": float(now),
+            "pressure": {
+                "setpoint_kpa": (status.setpoints / 1e3).tolist(),
+                "measured_kpa": (status.readings / 1e3).tolist(),
+                "pump": status.pump.tolist(),
+                "vent": status.vent.tolist(),
+                "fault": status.fault,
+                "limits_kpa": [v / 1e3 for v in self.pressure_params.setpoint_limits],
+            },
+            "tip": tip,
+            "motors": {"c1_steps": np.asarray(c1).tolist(), "c2_counts": np.asarray(c2).tolist()},
+            "cc": None if q is None else cc_edge(q),
+            "backbone_mm": backbone,
+            "run_id": run.id if run is not None and self._recording == run.id else None,
+            "trajectory": plan.name if plan is not None else None,
+            "point": self._point if plan is not None else None,
+            "progress": progress,
+            "target_mm": None if target is None else (np.asarray(target) * 1e3).tolist(),
+        }

@@ -1,0 +1,312 @@
+"""Both simulated rigs behind the API, in real time (WallClock): runs recorded end to end, e-stop
+during a run leaves the rigs safe and the run stored, and bad input is refused with 4xx."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from tests.server.rig_double import OPERATOR, VIEWER, auth, make_settings
+
+
+def _wait(pred, timeout=10.0, step=0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+@pytest.fixture(scope="module")
+def rigs_client(tmp_path_factory):
+    s = make_settings(tmp_path_factory.mktemp("rigs"))
+    app = create_app(s, frontend_dir=None)
+    with TestClient(app) as c:
+        leases = {}
+        for rig in ("magnetic", "soft"):
+            leases[rig] = c.post(f"/api/leases/{rig}", headers=auth()).json()["lease_id"]
+        c.leases = leases
+        yield c
+
+
+def op(c, rig):
+    return auth(OPERATOR, c.leases[rig])
+
+
+def _reset(c):
+    c.post("/api/estop/reset", headers=auth())
+
+
+def test_health_reports_both_twins_running(rigs_client):
+    c = rigs_client
+    assert _wait(
+        lambda: (
+            c.get("/api/health", headers=auth(VIEWER)).json()["rigs"]["soft"]["loops"][
+                "soft.pressure"
+            ]["cycles"]
+            > 50
+        )
+    )
+    h = c.get("/api/health", headers=auth(VIEWER)).json()
+    assert h["rigs"]["magnetic"]["mode"] == "sim" and h["rigs"]["soft"]["mode"] == "sim"
+    loops = {**h["rigs"]["magnetic"]["loops"], **h["rigs"]["soft"]["loops"]}
+    assert set(loops) == {"magnetic.control", "soft.pressure", "soft.arm"}
+    assert loops["soft.pressure"]["nominal_period_s"] == pytest.approx(0.01)
+    assert loops["soft.pressure"]["rate_hz"] == pytest.approx(100, rel=0.2)
+    assert h["viser"]["enabled"] is False
+
+
+def test_magnetic_user_path_run_is_recorded_and_completes(rigs_client):
+    c = rigs_client
+    body = {
+        "waypoints": [
+            {"x_mm": 0, "y_mm": 0, "heading_deg": 0},
+            {"x_mm": 2, "y_mm": 0, "heading_deg": 0},
+        ],
+        "speed_mm_s": 5.0,
+        "model": "fea",
+    }
+    r = c.post("/api/magnetic/runs", json=body, headers=op(c, "magnetic"))
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert run["duration_s"] == pytest.approx(2.4, abs=0.01)  # hold 2 s + 2 mm at 5 mm/s
+    h = auth(VIEWER)
+    assert _wait(
+        lambda: c.get(f"/api/runs/{run['run_id']}", headers=h).json()["outcome"] == "completed",
+        timeout=15,
+    )
+    meta = c.get(f"/api/runs/{run['run_id']}", headers=h).json()
+    assert meta["model"] == "fea" and meta["path"] == "user" and meta["n_samples"] >= 20
+    assert np.isfinite(meta["summary"]["position_rms_mm"])
+    s = c.get(f"/api/runs/{run['run_id']}/samples", headers=h).json()
+    cols = s["columns"]
+    data = np.array(s["samples"], dtype=float)
+    # targets in the samples follow the path: W0 during the hold, W1 at the end
+    tx = data[:, cols.index("target_x_m")]
+    assert tx[0] == pytest.approx(0.0) and tx[-1] == pytest.approx(0.002)
+    state = c.get("/api/magnetic/state", headers=h).json()["state"]
+    assert state["found"] and state["measured"] is not None
+
+
+def test_estop_during_runs_makes_both_rigs_safe_and_stores_the_runs(rigs_client):
+    c = rigs_client
+    mag = c.app.state.runtime.rigs["magnetic"]
+    soft = c.app.state.runtime.rigs["soft"]
+    r = c.put("/api/soft/pressures", json={"pressures_kpa": [104.0, 104.0]}, headers=op(c, "soft"))
+    assert r.status_code == 200, r.text
+    m = c.post(
+        "/api/magnetic/runs", json={"path": "P2", "model": "dipole"}, headers=op(c, "magnetic")
+    ).json()
+    time.sleep(1.0)
+    assert np.max(np.abs(mag.devices.drivers.read_currents())) > 0.05  # energised
+    e = c.post("/api/estop", json={"reason": "test"}, headers=auth(VIEWER)).json()
+    assert e["latched"] and e["ended_runs"]["magnetic"] == m["run_id"]
+    time.sleep(0.5)
+    # coils at zero current (L/R decay over ms), pumps off, valves vented (config default)
+    assert np.max(np.abs(mag.devices.drivers.read_currents())) < 0.05
+    st = c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]
+    assert st["pressure"]["pump"] == [0.0, 0.0] and st["pressure"]["vent"] == [True, True]
+    run = c.get(f"/api/runs/{m['run_id']}", headers=auth(VIEWER)).json()
+    assert run["outcome"] == "estop" and run["n_samples"] > 5
+    # commands are refused while latched, with the reason
+    r = c.put(
+        "/api/magnetic/target",
+        json={"x_mm": 0, "y_mm": 0, "heading_deg": 0},
+        headers=op(c, "magnetic"),
+    )
+    assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+    r = c.put("/api/soft/pressures", json={"pressures_kpa": [101, 101]}, headers=op(c, "soft"))
+    assert r.status_code == 409
+    _reset(c)
+    assert _wait(lambda: not soft.loops["soft.pressure"].held)
+    # after the reset nothing re-inflates by itself: chambers idle
+    st = c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]
+    assert _wait(
+        lambda: (
+            c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]["pressure"][
+                "setpoint_kpa"
+            ]
+            == [None, None]
+        )
+    )
+
+
+def test_soft_pressure_setpoint_is_followed(rigs_client):
+    c = rigs_client
+    r = c.put("/api/soft/pressures", json={"pressures_kpa": [103.0, 102.0]}, headers=op(c, "soft"))
+    assert r.status_code == 200, r.text
+
+    def close():
+        p = c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]["pressure"]
+        return abs(p["measured_kpa"][0] - 103.0) < 0.5 and abs(p["measured_kpa"][1] - 102.0) < 0.5
+
+    assert _wait(close, timeout=10)
+    c.put("/api/soft/pressures", json={"pressures_kpa": [None, None]}, headers=op(c, "soft"))
+
+
+def test_soft_tip_target_and_trajectory_run(rigs_client):
+    c = rigs_client
+    h = auth(VIEWER)
+    tip = c.get("/api/soft/state", headers=h).json()["state"]["tip"]
+    assert tip is not None
+    r = c.put(
+        "/api/soft/tip_target", json={"x_mm": 0, "y_mm": -100, "z_mm": 500}, headers=op(c, "soft")
+    )
+    assert r.status_code == 200, r.text
+    assert len(r.json()["cc"]) == 2
+    pts = [{"x_mm": 10.0 * k, "y_mm": -100.0, "z_mm": 500.0} for k in range(3)]
+    r = c.post("/api/soft/runs", json={"points": pts, "model": "cc"}, headers=op(c, "soft"))
+    assert r.status_code == 201, r.text
+    run_id = r.json()["run_id"]
+    assert _wait(
+        lambda: c.get(f"/api/runs/{run_id}", headers=h).json()["outcome"] == "completed", timeout=15
+    )
+    meta = c.get(f"/api/runs/{run_id}", headers=h).json()
+    assert meta["rig"] == "soft" and meta["n_samples"] >= 10
+    assert meta["summary"]["position_rms_mm"] > 0
+    # a second run of the same points, then compare the two
+    r2 = c.post("/api/soft/runs", json={"points": pts, "model": "cc"}, headers=op(c, "soft"))
+    rid2 = r2.json()["run_id"]
+    assert _wait(
+        lambda: c.get(f"/api/runs/{rid2}", headers=h).json()["outcome"] == "completed", timeout=15
+    )
+    cmp = c.post("/api/runs/compare", json={"run_ids": [run_id, rid2]}, headers=h)
+    assert cmp.status_code == 200 and len(cmp.json()["runs"]) == 2
+
+
+def test_commands_need_the_lease_and_the_operator(rigs_client):
+    c = rigs_client
+    body = {"pressures_kpa": [101.0, 101.0]}
+    r = c.put("/api/soft/pressures", json=body, headers=auth(VIEWER, c.leases["soft"]))
+    assert r.status_code == 403
+    r = c.put("/api/soft/pressures", json=body, headers=auth(OPERATOR))
+    assert r.status_code == 409 and "lease" in r.json()["detail"]
+    r = c.put("/api/soft/pressures", json=body, headers=auth(OPERATOR, "forged"))
+    assert r.status_code == 409
+
+
+def _seg(theta_deg, length_mm):
+    return {"alpha_deg": 0, "theta_deg": theta_deg, "length_mm": length_mm}
+
+
+P500 = {"x_mm": 0, "y_mm": 0, "z_mm": 500}
+
+_BAD = [
+    ("put", "/api/magnetic/target", {"x_mm": 60, "y_mm": 0, "heading_deg": 0}),
+    ("put", "/api/magnetic/target", {"x_mm": 40, "y_mm": 0, "heading_deg": 0}),  # outside disc
+    ("put", "/api/magnetic/target", {"x_mm": 1, "y_mm": 0}),
+    ("put", "/api/magnetic/target", {"x_mm": "a", "y_mm": 0, "heading_deg": 0}),
+    ("put", "/api/magnetic/model", {"model": "quantum"}),
+    ("post", "/api/magnetic/runs", {"path": "P9"}),
+    ("post", "/api/magnetic/runs", {}),
+    ("post", "/api/magnetic/runs", {"path": "P1", "waypoints": []}),
+    ("post", "/api/magnetic/runs", {"path": "P1", "model": "quantum"}),
+    ("post", "/api/magnetic/runs", {"path": "P1", "speed_mm_s": 0}),
+    ("post", "/api/magnetic/runs", {"path": "P1", "speed_mm_s": 500}),  # above max_speed
+    (
+        "post",
+        "/api/magnetic/runs",
+        {"waypoints": [{"x_mm": 0, "y_mm": 0, "heading_deg": 0}], "speed_mm_s": 1},
+    ),
+    (
+        "post",
+        "/api/magnetic/runs",
+        {
+            "waypoints": [
+                {"x_mm": 0, "y_mm": 0, "heading_deg": 0},
+                {"x_mm": 41, "y_mm": 0, "heading_deg": 0},
+            ],
+            "speed_mm_s": 1,
+        },
+    ),
+    ("post", "/api/magnetic/runs", {"waypoints": [{"x_mm": 0, "y_mm": 0, "heading_deg": 0}] * 2}),
+    ("get", "/api/magnetic/maps/field?pitch_mm=0.01", None),
+    ("get", "/api/magnetic/maps/field?pitch_mm=nan", None),
+    ("get", "/api/magnetic/maps/field?model=quantum", None),
+    ("get", "/api/magnetic/maps/field?currents_a=1&currents_a=2", None),
+    ("get", "/api/magnetic/maps/singularity?heading_deg=inf", None),
+    ("get", "/api/magnetic/paths/P7", None),
+    ("get", "/api/magnetic/paths/P1?speed_mm_s=-1", None),
+    ("put", "/api/soft/pressures", {"pressures_kpa": [200.0, 101.0]}),
+    ("put", "/api/soft/pressures", {"pressures_kpa": [50.0, 101.0]}),
+    ("put", "/api/soft/pressures", {"pressures_kpa": [101.0]}),
+    ("put", "/api/soft/pressures", {"pressures_kpa": [101.0, 101.0, 101.0]}),
+    ("put", "/api/soft/pressures", {"pressures_kpa": "high"}),
+    ("put", "/api/soft/cc", {"segments": [_seg(-5, 280)] * 2}),
+    ("put", "/api/soft/cc", {"segments": [_seg(10, 900)] * 2}),
+    ("put", "/api/soft/cc", {"segments": [_seg(95, 280)] * 2}),
+    ("put", "/api/soft/cc", {"segments": [_seg(10, 280)]}),
+    ("put", "/api/soft/tip_target", {"x_mm": 0, "y_mm": 0, "z_mm": 1900}),
+    ("put", "/api/soft/tip_target", {"x_mm": 0, "y_mm": 0, "z_mm": 1e9}),
+    ("post", "/api/soft/runs", {"shape": "hexagon"}),
+    ("post", "/api/soft/runs", {"shape": "circle", "points": [P500]}),
+    ("post", "/api/soft/runs", {"shape": "circle", "model": "oracle"}),
+    ("post", "/api/soft/runs", {"points": []}),
+    ("post", "/api/soft/runs", {"points": [{"x_mm": 0, "y_mm": 0, "z_mm": 1900}]}),
+    ("post", "/api/soft/runs", {"points": [{"x_mm": 0, "y_mm": -100, "z_mm": 500}] * 6000}),
+    ("get", "/api/soft/shapes/hexagon", None),
+]
+
+
+@pytest.mark.parametrize(("method", "url", "body"), _BAD)
+def test_bad_rig_input_is_a_clear_4xx_and_moves_nothing(rigs_client, method, url, body):
+    c = rigs_client
+    rig = "magnetic" if "/magnetic/" in url else "soft"
+    kw = {"headers": op(c, rig)}
+    if body is not None:
+        kw["json"] = body
+    r = getattr(c, method)(url, **kw)
+    assert 400 <= r.status_code < 500, (r.status_code, r.text)
+    assert isinstance(r.json()["detail"], str) and r.json()["detail"]
+    assert c.app.state.runtime.rigs[rig].active_run is None
+
+
+def test_non_finite_json_numbers_are_refused(rigs_client):
+    c = rigs_client
+    for raw in (
+        '{"x_mm": NaN, "y_mm": 0, "heading_deg": 0}',
+        '{"x_mm": Infinity, "y_mm": 0, "heading_deg": 0}',
+    ):
+        r = c.put(
+            "/api/magnetic/target",
+            content=raw.encode(),
+            headers={**op(c, "magnetic"), "Content-Type": "application/json"},
+        )
+        assert r.status_code == 422, r.text
+    r = c.put(
+        "/api/soft/pressures",
+        content=json.dumps({"pressures_kpa": [1e400, 1]}).encode(),
+        headers={**op(c, "soft"), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 422
+
+
+def test_maps_as_data(rigs_client):
+    c = rigs_client
+    h = auth(VIEWER)
+    f = c.get(
+        "/api/magnetic/maps/field?model=dipole&pitch_mm=5&currents_a=1&currents_a=0"
+        "&currents_a=0&currents_a=0",
+        headers=h,
+    )
+    assert f.status_code == 200, f.text
+    d = f.json()
+    n = len(d["points_mm"])
+    assert np.array(d["data"]["b_per_a_mt"]).shape == (n, 4, 2)
+    # with coil 0 alone at 1 A the total is coil 0's field per ampere
+    np.testing.assert_allclose(
+        np.array(d["data"]["b_mt"]), np.array(d["data"]["b_per_a_mt"])[:, 0, :], atol=1e-5
+    )
+    g = c.get("/api/magnetic/maps/gradient?model=fea&pitch_mm=5", headers=h).json()
+    assert np.array(g["data"]["gradient_t_per_a_m"]).shape == (n, 4, 4)
+    s = c.get("/api/magnetic/maps/singularity?model=fea&pitch_mm=5&heading_deg=45", headers=h)
+    assert s.status_code == 200
+    assert 0.0 <= s.json()["data"]["singular_fraction"] <= 1.0
+    p = c.get("/api/magnetic/paths/P5", headers=h).json()
+    assert p["duration_s"] > 0 and len(p["samples"]) == 200
