@@ -36,6 +36,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from controllers.soft.arm import ArmParams
+from controllers.soft.ik import linearised_ik, solve_ik
 from controllers.soft.pcc import joints_from_uvl, uvl_from_joints
 
 POSE_SIZE = 6
@@ -200,6 +202,51 @@ class CCPrior:
 
 
 PRIOR_KINDS = ("fixed", "ik")
+
+
+def make_cc_prior(
+    kind: str,
+    params: ArmParams,
+    *,
+    ik_tol: float,
+    ik_tol_orientation: float,
+    ik_max_iter: int,
+    ik_restarts: int,
+) -> CCPrior:
+    """The hybrid's CC prior from the arm's parameters.
+
+    ``"fixed"``: the paper's step ``q_ref + J⁺(q_ref)(y − y(q_ref))`` (eq. 17) at
+    ``params.ik.linearised_reference`` with ``params.ik.linearised_damping``
+    (:func:`controllers.soft.ik.linearised_ik`). ``"ik"``: the damped least-squares IK within the
+    joint limits with ``params.ik`` weights, damping and orientation scale, started from the
+    kinematics' heuristic start, with the given tolerances and budget — measured poses lie off the
+    CC manifold, so it ends at a best fit, and a small budget keeps thousands of solves quick.
+    """
+    if kind == "fixed":
+        q_ref = np.asarray(params.ik.linearised_reference, dtype=float)
+        damping = params.ik.linearised_damping
+
+        def solve(poses: np.ndarray) -> np.ndarray:
+            return linearised_ik(poses, q_ref, damping)
+
+    elif kind == "ik":
+        options = {
+            "weights": params.ik.weights,
+            "tol": float(ik_tol),
+            "max_iter": int(ik_max_iter),
+            "tol_orientation": float(ik_tol_orientation),
+            "damping": params.ik.damping,
+            "orientation_scale": params.ik.orientation_scale,
+            "restarts": int(ik_restarts),
+            "seed": params.ik.restart_seed,
+        }
+
+        def solve(poses: np.ndarray) -> np.ndarray:
+            return solve_ik(poses, None, params, **options).q
+
+    else:
+        raise ValueError(f"prior kind must be one of {PRIOR_KINDS}, got {kind!r}")
+    return CCPrior(kind, solve)
 
 
 class InverseModel:

@@ -45,11 +45,11 @@ import numpy as np
 from controllers import metrics
 from controllers.soft import shapes
 from controllers.soft.arm import ArmParams, arm_params_from_config
-from controllers.soft.ik import linearised_ik, solve_ik
 from controllers.soft.jacobian import damped_pinv, geometric_jacobian_uvl
 from controllers.soft.networks import (
     CCPrior,
     InverseModel,
+    make_cc_prior,
     residual_targets,
     to_space,
     wrap_angle,
@@ -110,38 +110,16 @@ ProgressFactory = Callable[[str, int], Callable[[int], None]]
 
 
 def make_prior(kind: str, params: ArmParams, settings: Mapping[str, Any]) -> CCPrior:
-    """The hybrid's CC prior: ``"fixed"`` (paper eq. 17) or ``"ik"`` (full CC IK).
-
-    ``"fixed"`` steps from soft.toml's ``ik.linearised_reference`` with its
-    ``linearised_damping``. ``"ik"`` is the damped least-squares IK within the joint limits with
-    soft.toml's weights, started from the kinematics' heuristic start, with the iteration budget
-    of ``soft_learning.prior`` (measured poses are off the CC manifold, so the solve ends at a
-    best fit rather than at a converged root; a tight budget keeps 9464 solves in seconds).
-    """
-    q_ref = np.asarray(params.ik.linearised_reference, dtype=float)
-    if kind == "fixed":
-
-        def solve(poses: np.ndarray) -> np.ndarray:
-            return linearised_ik(poses, q_ref, params.ik.linearised_damping)
-
-    elif kind == "ik":
-        options = {
-            "weights": params.ik.weights,
-            "tol": float(settings["ik_tol_m"]),
-            "max_iter": int(settings["ik_max_iter"]),
-            "tol_orientation": float(settings["ik_tol_rad"]),
-            "damping": params.ik.damping,
-            "orientation_scale": params.ik.orientation_scale,
-            "restarts": int(settings["ik_restarts"]),
-            "seed": params.ik.restart_seed,
-        }
-
-        def solve(poses: np.ndarray) -> np.ndarray:
-            return solve_ik(poses, None, params, **options).q
-
-    else:
-        raise ValueError(f"prior kind must be 'fixed' or 'ik', got {kind!r}")
-    return CCPrior(kind, solve)
+    """The hybrid's CC prior (:func:`controllers.soft.networks.make_cc_prior`) with the "ik"
+    prior's budget from ``soft_learning.prior`` (``settings``)."""
+    return make_cc_prior(
+        kind,
+        params,
+        ik_tol=float(settings["ik_tol_m"]),
+        ik_tol_orientation=float(settings["ik_tol_rad"]),
+        ik_max_iter=int(settings["ik_max_iter"]),
+        ik_restarts=int(settings["ik_restarts"]),
+    )
 
 
 @dataclass
