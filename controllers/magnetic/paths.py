@@ -16,17 +16,20 @@ needle fits the dish at any heading, r ≤ R_dish − L/2 − margin). We mapped
 of the nominal rig's α_{B,F} with the table model before choosing these shapes (the paper's
 singularity threshold is 10³): on a coil axis every cardinal heading is exactly singular, and off
 the axes singular headings form curves that move with the position — inside r ≈ 26 mm every turn
-in place of ~90° crosses one. P2–P4 stay below cond 35 throughout, with singular headings ≥ 20° away; P1's tracking legs below 21,
-with one brief crossing during its turn; P5 meets singular poses as in the paper:
+in place of ~90° crosses one. P2–P4 stay below cond 35 throughout, with singular headings ≥ 20°
+away; P1's tracking legs below 21, with one brief crossing during its turn; P5 meets singular
+poses as in the paper:
 
-- **P1** constant orientation, straight lines on the 45° diagonal (s = distance along it):
+- **P1** constant orientation, straight lines on the 45° diagonal (s = distance along it; at
+  |s| ≥ 20 mm singular headings come within 25° of 45°):
   heading 45° from s = −a to +a (the needle moves along its axis), back to s = ``p1_turn`` at 45°,
   a turn in place to 135° there (the one singular crossing, max cond ≈ 4500 at s = 10 mm), then
   heading 135° (moving sideways) to +a and across to −a.
 - **P2** constant orientation circle near the coils: radius ``p2_radius`` about the centre, heading
-  fixed at 45°, one turn counter-clockwise from (r, 0), as a 72-gon. At r = 20 mm the nearest
-  singular heading (cond > 300) is ≥ 25° away everywhere on the circle; at 22 mm only 19°, and a
-  needle lagging by ~10° then drifts into it; from 24 mm on the path meets singular poses.
+  fixed at 45°, one turn counter-clockwise from (r, 0), as a 72-gon. At r = 18 mm the nearest
+  singular heading (cond > 300) is ≥ 29° away everywhere on the circle; at 20 mm 25°, at 22 mm
+  19° — and a needle whose heading strays by 10–15° (gradient torques on its 22 mm length, as-built
+  field errors) then drifts into it; from 24 mm on the path itself meets singular poses.
 - **P3** pure rotation near each coil: at (d, 0), (0, d), (−d, 0), (0, −d) in turn the heading
   sweeps 45° → 45° + s → 45° − s → 45° with s = ``p3_sweep_deg`` (on a coil's axis the cardinal
   headings are singular, so the sweep stays inside the quadrant); between sites the needle moves
