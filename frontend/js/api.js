@@ -81,7 +81,9 @@ export async function request(method, path, { body, rig, query, raw } = {}) {
     payload = JSON.stringify(body);
   }
   let url = `/api${path}`;
-  if (query) {
+  if (query instanceof URLSearchParams) {
+    url += `?${query}`;
+  } else if (query) {
     const q = new URLSearchParams();
     for (const [k, v] of Object.entries(query)) {
       if (v !== undefined && v !== null && v !== "") q.set(k, v);

@@ -226,10 +226,11 @@ export class DishView {
       ctx.stroke();
       if (Number.isFinite(this.target.heading_deg)) {
         const a = (this.target.heading_deg * Math.PI) / 180;
+        const nl = g.needle_length_mm || g.dish_radius_mm * 0.45;
         ctx.setLineDash([3, 3]);
         ctx.beginPath();
-        ctx.moveTo(X(x - (Math.cos(a) * g.needle_length_mm) / 2), Y(y - (Math.sin(a) * g.needle_length_mm) / 2));
-        ctx.lineTo(X(x + (Math.cos(a) * g.needle_length_mm) / 2), Y(y + (Math.sin(a) * g.needle_length_mm) / 2));
+        ctx.moveTo(X(x - (Math.cos(a) * nl) / 2), Y(y - (Math.sin(a) * nl) / 2));
+        ctx.lineTo(X(x + (Math.cos(a) * nl) / 2), Y(y + (Math.sin(a) * nl) / 2));
         ctx.stroke();
         ctx.setLineDash([]);
       }
@@ -238,7 +239,8 @@ export class DishView {
     if (this.agent && Number.isFinite(this.agent.x)) {
       const { x, y } = this.agent;
       const a = ((this.agent.heading_deg || 0) * Math.PI) / 180;
-      const L = g.needle_length_mm / 2;
+      // Drawn to scale when the rig reports the needle's length, else as a heading bar.
+      const L = (g.needle_length_mm || g.dish_radius_mm * 0.45) / 2;
       ctx.strokeStyle = this.agent.found === false ? "#e57373" : "#eceff1";
       ctx.lineWidth = Math.max(2.5, (g.needle_diameter_mm || 1) * s);
       ctx.lineCap = "round";

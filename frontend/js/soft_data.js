@@ -8,32 +8,46 @@ const first = (...vals) => vals.find((v) => v !== undefined && v !== null);
 function vec3(v) {
   if (!v) return null;
   if (Array.isArray(v)) return v.length >= 3 ? v.slice(0, 3) : null;
-  if (v.x_mm !== undefined) return [v.x_mm, v.y_mm, v.z_mm];
+  if (v.x_mm !== undefined && v.x_mm !== null) return [v.x_mm, v.y_mm, v.z_mm];
   return null;
 }
 
+const SHAPES = ["rectangle", "triangle", "circle", "helix", "obstacle"];
+
+// Segments and pressure limits (from the live state: the pressure loop reports its own limits),
+// models, and the paper shapes' target points. The plane views span the shapes' extents and the
+// arm's current tip, padded (the server does not report the workspace's extents).
 export async function softInfo() {
-  const out = await api.get("/soft");
-  const lim = out.limits || out;
-  const segs = out.segments || ["C1", "C2"].map((name) => ({ name }));
-  const pmin = first(lim.pressure_min_kpa, lim.setpoint_min_kpa);
-  const pmax = first(lim.pressure_max_kpa, lim.setpoint_max_kpa);
-  const ws = out.workspace || {};
+  const [models, st, ...shapes] = await Promise.all([
+    api.get("/soft/models"),
+    api.get("/soft/state"),
+    ...SHAPES.map((name) => api.get(`/soft/shapes/${name}`)),
+  ]);
+  const state = st.state || {};
+  const pressure = state.pressure || {};
+  const limits = pressure.limits_kpa || [NaN, NaN];
+  const n = (pressure.setpoint_kpa || [null, null]).length;
+  const shapePoints = {};
+  SHAPES.forEach((name, i) => {
+    shapePoints[name] = shapes[i].points_mm;
+  });
+  const all = Object.values(shapePoints).flat();
+  const tip = vec3(state.tip);
+  if (tip) all.push(tip);
+  if (Array.isArray(state.backbone_mm)) all.push(...state.backbone_mm.filter((p) => Array.isArray(p) && p.length >= 3));
+  const ext = [0, 1, 2].map((k) => {
+    const v = all.map((p) => p[k]).filter(Number.isFinite);
+    const lo = Math.min(...v);
+    const hi = Math.max(...v);
+    const pad = Math.max(10, 0.15 * (hi - lo));
+    return [Math.floor(lo - pad), Math.ceil(hi + pad)];
+  });
   return {
-    segments: segs.map((s, i) => ({
-      name: s.name || `C${i + 1}`,
-      pmin: first(s.pressure_min_kpa, s.setpoint_min_kpa, pmin),
-      pmax: first(s.pressure_max_kpa, s.setpoint_max_kpa, pmax),
-    })),
-    workspace: {
-      x: first(ws.x_mm, ws.x_range_mm),
-      y: first(ws.y_mm, ws.y_range_mm),
-      z: first(ws.z_mm, ws.z_range_mm),
-    },
-    shapes: out.shapes || ["rectangle", "triangle", "circle", "helix", "obstacle"],
-    models: out.models || ["pure_nn", "hybrid", "closed_loop"],
-    tendon_names: out.tendon_names || out.tendons || [],
-    raw: out,
+    segments: Array.from({ length: n }, (_, i) => ({ name: `C${i + 1}`, pmin: limits[0], pmax: limits[1] })),
+    workspace: { x: ext[0], y: ext[1], z: ext[2] },
+    shapes: SHAPES,
+    shapePoints,
+    models: models.models,
   };
 }
 
@@ -43,14 +57,19 @@ export function readSoft(s) {
   const target = vec3(first(s.target_mm, s.target_tip_mm, s.target));
   let error = first(s.error_mm, s.tip_error_mm);
   if (error === undefined && tip && target) error = Math.hypot(tip[0] - target[0], tip[1] - target[1], tip[2] - target[2]);
+  const p = s.pressure && typeof s.pressure === "object" ? s.pressure : {};
   return {
     t_s: first(s.t_s, s.time_s, s.t),
-    pressures: first(s.pressures_kpa, s.pressure_kpa, s.measured_kpa, []),
-    setpoints: first(s.setpoints_kpa, s.setpoint_kpa, s.pressure_setpoints_kpa, []),
+    pressures: first(p.measured_kpa, s.pressures_kpa, s.measured_kpa, []),
+    setpoints: first(p.setpoint_kpa, s.setpoints_kpa, s.setpoint_kpa, []),
+    limits_kpa: first(p.limits_kpa, null),
+    pressure_fault: p.fault || null,
+    cc: s.cc || null,
+    progress: s.progress,
     tip,
     target,
     error_mm: error,
-    tendons: first(s.tendons, s.tendon_commands, s.tendons_mm, null),
+    tendons: first(s.motors, s.tendons, s.tendon_commands, null),
     backbone: s.backbone_mm || null,
     model: s.model,
     run_id: first(s.run_id, s.run?.id),

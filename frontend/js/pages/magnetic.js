@@ -5,7 +5,7 @@
 import * as api from "../api.js";
 import { DishView } from "../dish.js";
 import { HeatMap } from "../heatmap.js";
-import { magneticInfo, readMagnetic } from "../magnetic_data.js";
+import { gridOf, magneticInfo, readMagnetic, unwrapDeg } from "../magnetic_data.js";
 import { COLORS, TimePlot } from "../plot.js";
 import { clear, fmt, h, readNumber, say, segmented } from "../ui.js";
 import { viserFrame } from "../viser.js";
@@ -43,6 +43,16 @@ export function tangentHeadings(points) {
     const b = points[Math.min(i + 1, points.length - 1)];
     return (Math.atan2(b[1] - a[1], b[0] - a[0]) * 180) / Math.PI;
   });
+}
+
+function flatQuery(q) {
+  // Repeated keys for lists (currents_a=1&currents_a=2), as FastAPI reads them.
+  const out = new URLSearchParams();
+  for (const [k, v] of Object.entries(q)) {
+    if (Array.isArray(v)) for (const x of v) out.append(k, x);
+    else out.set(k, v);
+  }
+  return out;
 }
 
 export function parseWaypoints(text) {
@@ -91,6 +101,8 @@ export function page(app) {
   let runBtn;
   let stopBtn;
   let mapToken = 0;
+  let mapCoil;
+  let mapMsg;
 
   function currentWaypoints() {
     const src = source.value();
@@ -99,22 +111,24 @@ export function page(app) {
       const pts = simplify(drawn, 2);
       const fixed = inputs.headingMode.value === "fixed";
       const hd = fixed ? readNumber(inputs.heading, "heading", { min: -180, max: 180 }) : null;
-      const heads = fixed ? pts.map(() => hd) : tangentHeadings(pts);
+      const heads = fixed ? pts.map(() => hd) : unwrapDeg(tangentHeadings(pts));
       return pts.map((p, i) => [p[0], p[1], heads[i]]);
     }
     if (src === "upload") {
       if (!uploaded) throw new Error("choose a waypoint file (CSV x_mm,y_mm[,heading_deg] or JSON) first");
-      return uploaded.map((r) => (r.length > 2 && Number.isFinite(r[2]) ? r : [r[0], r[1], 0]));
+      const heads = unwrapDeg(uploaded.map((r, i) => (r.length > 2 && Number.isFinite(r[2]) ? r[2] : tangentHeadings(uploaded)[i])));
+      return uploaded.map((r, i) => [r[0], r[1], heads[i]]);
     }
     return null; // a standard path, named
   }
 
-  // Validation in the page, before anything is sent: inside the reachable disc, limits known.
+  // Validation in the page, before anything is sent: every waypoint inside the dish. (The server
+  // checks the tighter reachable disc itself and says so when it refuses.)
   function checkPoints(points) {
-    const r = info.reach_radius_mm;
+    const r = info.dish_radius_mm;
     for (const [x, y] of points) {
       if (Math.hypot(x, y) > r + 1e-9) {
-        throw new Error(`waypoint (${x.toFixed(1)}, ${y.toFixed(1)}) mm is outside the reachable disc (radius ${r.toFixed(1)} mm)`);
+        throw new Error(`waypoint (${x.toFixed(1)}, ${y.toFixed(1)}) mm is outside the dish (radius ${r.toFixed(1)} mm)`);
       }
     }
   }
@@ -126,7 +140,7 @@ export function page(app) {
     try {
       if (src === "draw") pts = drawn.length > 1 ? simplify(drawn, 2) : drawn;
       else if (src === "upload") pts = uploaded || [];
-      else pts = (info.paths[src] || []).map((p) => [p[0], p[1]]);
+      else pts = info.paths[src] ? info.paths[src].preview : [];
       checkPoints(pts);
     } catch {
       ok = false;
@@ -135,7 +149,7 @@ export function page(app) {
   }
 
   function runRequests() {
-    const speed = readNumber(inputs.speed, "speed", { min: info.min_speed_mm_s, max: info.max_speed_mm_s });
+    const speed = readNumber(inputs.speed, "speed (mm/s)", { min: 0.1, max: 1000 });
     const trials = readNumber(inputs.trials, "trials", { min: 1, max: 20, integer: true });
     const wp = currentWaypoints();
     if (wp) checkPoints(wp);
@@ -144,7 +158,7 @@ export function page(app) {
     for (let k = 0; k < trials; k++) {
       for (const model of models) {
         const body = { model, speed_mm_s: speed };
-        if (wp) body.waypoints_mm = wp;
+        if (wp) body.waypoints = wp.map(([x, y, hd]) => ({ x_mm: x, y_mm: y, heading_deg: hd }));
         else body.path = source.value();
         list.push(body);
       }
@@ -161,13 +175,13 @@ export function page(app) {
     }
     const body = queue.shift();
     try {
-      const out = await api.command("magnetic", "POST", "/magnetic/run", body);
+      const out = await api.command("magnetic", "POST", "/magnetic/runs", body);
       running = { run_id: out.run_id, model: body.model };
       lastRun = out.run_id;
       dish.trail = [];
       errPlot.clear();
       curPlot.clear();
-      say(seqMsg, `run #${out.run_id} · ${body.model} · ${body.path || `${body.waypoints_mm.length} waypoints`}` +
+      say(seqMsg, `run #${out.run_id} · ${body.model} · ${out.path} (${out.n_points} waypoints, ${out.duration_s.toFixed(1)} s)` +
         (queue.length ? ` · ${queue.length} more queued` : ""), "ok");
       say(msg, "");
       pollTimer = setTimeout(poll, 500);
@@ -228,44 +242,73 @@ export function page(app) {
     app.setOff(runBtn, Boolean(running));
   }
 
+  let lastCurrents = null;
+
+  function mapQuery(kind) {
+    const query = { model: mapModel.value, pitch_mm: 1.5 };
+    if (kind === "singularity") query.heading_deg = readNumber(inputs.mapHeading, "map heading (deg)", { min: -360, max: 360 });
+    if (kind === "field" && mapCoil.value === "live") {
+      if (!lastCurrents || !lastCurrents.length) throw new Error("no live currents yet");
+      query.currents_a = lastCurrents;
+    }
+    return query;
+  }
+
+  // The scalar shown for each map kind, with its label and unit.
+  function mapValues(kind, out) {
+    const k = Number(mapCoil.value);
+    if (kind === "field") {
+      if (out.data.b_magnitude_mt) return [out.data.b_magnitude_mt, "|B| at the live currents (mT)", false];
+      return [out.data.b_per_a_mt.map((c) => Math.hypot(...c[k])), `|B| per ampere of coil ${info.coils[k].label} (mT/A)`, false];
+    }
+    if (kind === "gradient") {
+      const g = out.data.gradient_t_per_a_m.map((c) => 1e3 * Math.hypot(...c[k]));
+      return [g, `|∇B| in plane per ampere of coil ${info.coils[k].label} (mT/(m·A))`, false];
+    }
+    const th = out.data.threshold;
+    return [out.data.log10_condition, `log10 cond(α) at ${out.data.heading_deg}° (singular > ${Math.log10(th).toFixed(1)}; ${(100 * out.data.singular_fraction).toFixed(1)} % singular)`, false];
+  }
+
   async function loadMap() {
     const kind = mapSel.value();
     const token = ++mapToken;
+    mapCoil.disabled = kind === "singularity" || kind === "none";
     if (kind === "none") {
       dish.heatmap = null;
       dish.request();
+      say(mapMsg, "");
       return;
     }
-    const query = { model: mapModel.value };
-    if (kind === "singularity") {
-      try {
-        query.heading_deg = readNumber(inputs.mapHeading, "map heading", { min: -180, max: 180 });
-      } catch (err) {
-        say(msg, err.message);
-        return;
-      }
-    }
-    say(msg, `computing the ${kind} map of the ${mapModel.value} model…`, "ok");
+    let query;
     try {
-      const out = await api.get(`/magnetic/maps/${kind}`, { query });
-      if (token !== mapToken) return;
-      const m = { x: out.x_mm, y: out.y_mm, z: out.values };
-      dish.heatmap = new HeatMap(m, { log: kind === "singularity" });
-      dish.heatLabel = `${out.label || kind} (${out.unit || ""})`;
-      dish.request();
-      say(msg, "");
+      query = mapQuery(kind);
     } catch (err) {
-      if (token === mapToken) say(msg, err.detail || err.message);
+      say(mapMsg, err.message);
+      return;
+    }
+    say(mapMsg, `computing the ${kind} map of the ${mapModel.value} model…`, "ok");
+    try {
+      const out = await api.request("GET", `/magnetic/maps/${kind}`, { query: flatQuery(query) });
+      if (token !== mapToken) return;
+      const [values, label] = mapValues(kind, out);
+      dish.heatmap = new HeatMap(gridOf(out, values));
+      dish.heatLabel = label;
+      dish.request();
+      say(mapMsg, `${label} · ${out.model} model · grid ${out.pitch_mm} mm`, "ok");
+    } catch (err) {
+      if (token === mapToken) say(mapMsg, err.detail || err.message);
     }
   }
 
   function onState(msgIn) {
     if (msgIn.type !== "state") return;
     const s = readMagnetic(msgIn.state);
-    dish.agent = s.pose;
+    if (s.pose) dish.agent = { ...s.pose, found: s.found !== false };
+    else if (dish.agent) dish.agent = { ...dish.agent, found: false };
     dish.target = s.target;
     if (s.pose) dish.pushTrail(s.pose.x, s.pose.y);
     dish.request();
+    if (s.currents_meas.length) lastCurrents = s.currents_meas;
     if (Number.isFinite(s.t_s)) {
       errPlot.push(s.t_s, [s.error_mm]);
       curPlot.push(s.t_s, [...s.currents_cmd, ...s.currents_meas]);
@@ -276,7 +319,11 @@ export function page(app) {
     live.tx.textContent = s.target ? `${fmt(s.target.x, 2)}, ${fmt(s.target.y, 2)}` : "—";
     live.err.textContent = fmt(s.error_mm, 2);
     live.model.textContent = s.model || "—";
-    live.run.textContent = s.run_id ? `#${s.run_id}` : "none";
+    live.run.textContent = s.run_id
+      ? `#${s.run_id} · ${s.path || ""}${Number.isFinite(s.progress) ? ` · ${(100 * s.progress).toFixed(0)} %` : ""}`
+      : "none";
+    live.state.textContent = s.fault ? `FAULT: ${s.fault}` : s.found === false ? "needle not found" : "tracking";
+    live.state.className = s.fault || s.found === false ? "bad-text" : "ok-text";
     live.cur.textContent = s.currents_meas.length ? s.currents_meas.map((v) => fmt(v, 2)).join(" / ") : "—";
   }
 
@@ -306,8 +353,7 @@ export function page(app) {
       };
       const mk = (label, el) => h("label", { class: "inline" }, label, el);
       inputs = {
-        speed: h("input", { type: "number", id: "mag-speed", step: "0.5", value: info.default_speed_mm_s,
-          min: info.min_speed_mm_s, max: info.max_speed_mm_s, dataset: { cmd: "magnetic" } }),
+        speed: h("input", { type: "number", id: "mag-speed", step: "0.5", value: 5, min: 0.1, dataset: { cmd: "magnetic" } }),
         trials: h("input", { type: "number", id: "mag-trials", step: "1", value: 1, min: 1, max: 20, dataset: { cmd: "magnetic" } }),
         headingMode: h("select", { id: "mag-heading-mode" }, h("option", { value: "tangent" }, "along the path"), h("option", { value: "fixed" }, "fixed")),
         heading: h("input", { type: "number", id: "mag-heading", step: "5", value: 45, min: -180, max: 180 }),
@@ -348,6 +394,10 @@ export function page(app) {
       mapSel.el.id = "map-kind";
       mapModel = h("select", { id: "map-model" }, info.models.map((m) => h("option", { value: m, selected: m === "fea" }, m)));
       mapModel.addEventListener("change", loadMap);
+      mapCoil = h("select", { id: "map-coil" }, info.coils.map((c, k) => h("option", { value: String(k) }, `coil ${c.label}, 1 A`)),
+        h("option", { value: "live" }, "live currents (field)"));
+      mapCoil.addEventListener("change", loadMap);
+      mapMsg = h("div", { class: "msg", id: "map-msg" });
       inputs.mapHeading.addEventListener("change", () => { if (mapSel.value() === "singularity") loadMap(); });
       live = {};
       const dd = (k) => (live[k] = h("dd", { id: `mag-live-${k}` }, "—"));
@@ -364,17 +414,19 @@ export function page(app) {
               h("dt", {}, "target (mm)"), dd("tx"),
               h("dt", {}, "error (mm)"), dd("err"),
               h("dt", {}, `currents (A)`), dd("cur"),
+              h("dt", {}, "localisation"), dd("state"),
               h("dt", {}, "model"), dd("model"),
               h("dt", {}, "run"), dd("run"))),
           h("section", { class: "panel stack" }, h("h2", {}, "Path run"),
             h("fieldset", {}, h("legend", {}, "path"), source.el, drawOpts, uploadOpts),
             h("fieldset", {}, h("legend", {}, "model"), modelSel.el),
             h("div", { class: "row" }, mk("speed (mm/s)", inputs.speed),
-              h("span", { class: "limits" }, `${info.min_speed_mm_s}–${info.max_speed_mm_s}`), mk("trials", inputs.trials)),
+              h("span", { class: "limits" }, "max. set by the server"), mk("trials", inputs.trials)),
             h("div", { class: "row" }, runBtn, stopBtn), seqMsg, msg),
           h("section", { class: "panel stack" }, h("h2", {}, "Model maps"),
             mapSel.el,
-            h("div", { class: "row" }, mk("model", mapModel), mk("heading for singularity (deg)", inputs.mapHeading))),
+            h("div", { class: "row" }, mk("model", mapModel), mapCoil),
+            h("div", { class: "row" }, mk("heading for singularity (deg)", inputs.mapHeading)), mapMsg),
         )),
       h("div", { class: "grid cols-2", style: "margin-top:12px" },
         h("section", { class: "panel" }, h("h3", {}, "Position error (mm)"), errCanvas),
@@ -391,7 +443,6 @@ export function page(app) {
       curPlot.opts.legend = true;
       curPlot.series = curPlot.data;
       for (let i = nc; i < 2 * nc; i++) curPlot.data[i].name = "";
-      curPlot.setLines([{ y: info.current_limit_a, color: "#e57373" }, { y: -info.current_limit_a, color: "#e57373" }]);
       previewPath();
       offState = app.streams.magnetic.on(onState);
       offHealth = app.onHealth((hl) => {

@@ -4,7 +4,7 @@
 
 import * as api from "../api.js";
 import { BoxPlot, COLORS, LinePlot } from "../plot.js";
-import { fetchRun, rms } from "../runs_data.js";
+import { compareLocal, fetchRun, rms } from "../runs_data.js";
 import { clear, download, fmt, fmtTime, h, say, segmented } from "../ui.js";
 
 function hashQuery() {
@@ -58,7 +58,7 @@ export function page(app) {
           tr.classList.toggle("sel", e.target.checked);
         } });
       const s = r.summary || {};
-      const rmsMm = s.rms_mm ?? s.rms_error_mm ?? (Number.isFinite(s.rms_m) ? s.rms_m * 1e3 : null);
+      const rmsMm = s.position_rms_mm ?? s.rms_mm ?? s.rms_error_mm ?? (Number.isFinite(s.rms_m) ? s.rms_m * 1e3 : null);
       const tr = h("tr", { class: selected.has(r.id) ? "sel" : "", dataset: { run: r.id } },
         h("td", {}, box),
         h("td", { class: "n" }, String(r.id)), h("td", {}, r.rig), h("td", {}, r.kind),
@@ -149,13 +149,36 @@ export function page(app) {
     clear(detailBox).append(h("p", { class: "hint" }, `comparing runs ${ids.join(", ")}…`));
     let out;
     let items;
+    let note = "";
     try {
-      out = await api.post("/runs/compare", { run_ids: ids, points: 500 });
       items = await Promise.all(ids.map(fetchRun));
     } catch (err) {
       clear(detailBox);
       say(msg, err.detail || err.message);
       return;
+    }
+    // The server compares runs whose samples carry x_m/target_x_m (or error_m); the magnetic rig
+    // records measured_x_m, which it does not read yet, so those are compared here (same rules).
+    const readable = items.every((r) => r.columns.includes("error_m")
+      || (r.columns.includes("x_m") && r.columns.includes("target_x_m")));
+    try {
+      if (!readable) {
+        const e = new Error("the runs' samples have no x_m / target_x_m columns");
+        e.status = 422;
+        e.detail = e.message;
+        throw e;
+      }
+      out = await api.post("/runs/compare", { run_ids: ids, points: 500 });
+    } catch (err) {
+      if (err.status !== 422) {
+        clear(detailBox);
+        say(msg, err.detail || err.message);
+        return;
+      }
+      // The server could not compare these runs (its message says why); the same statistics
+      // are computed here from the samples, and the page says so.
+      out = compareLocal(items);
+      note = `Statistics computed in the browser from the samples (the server's comparison cannot read these runs: ${err.detail}).`;
     }
     const byId = new Map(items.map((r) => [r.meta.id, r]));
     const plane = planeOf(items);
@@ -183,6 +206,7 @@ export function page(app) {
           h("button", { type: "button", onclick: () => download(`compare-${ids.join("-")}.json`, JSON.stringify(out, null, 1)) },
             "Export all (JSON)"),
           h("button", { type: "button", onclick: () => { window.location.hash = "#/runs"; } }, "Close")),
+        note ? h("p", { class: "hint", id: "compare-note" }, note) : null,
         h("table", { id: "compare-table" },
           h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "outcome"), h("th", { class: "n" }, "samples"),
             h("th", { class: "n" }, "duration (s)"), h("th", { class: "n" }, "RMS (mm)"), h("th", { class: "n" }, "mean (mm)"),

@@ -11,6 +11,10 @@ import { viserFrame } from "../viser.js";
 
 const PLANES = { xy: ["x", "y", "z"], xz: ["x", "z", "y"], yz: ["y", "z", "x"] };
 const AXIS = { x: 0, y: 1, z: 2 };
+const MODEL_LABELS = {
+  nn: "pure NN", pure_nn: "pure NN", hybrid: "hybrid (CC + NN)", cc: "CC model (IK)",
+  closed_loop: "closed loop", cl: "closed loop",
+};
 
 export function page(app) {
   let info;
@@ -55,6 +59,10 @@ export function page(app) {
         x: [ra[0], ra[1], ra[1], ra[0], ra[0]], y: [rb[0], rb[0], rb[1], rb[1], rb[0]] });
     }
     if (drawn.length) series.push({ name: "trajectory", color: "#ffb74d", width: 2, x: drawn.map((p) => p[0]), y: drawn.map((p) => p[1]) });
+    else if (shape && info.shapePoints[shape.value()]) {
+      const pts = info.shapePoints[shape.value()];
+      series.push({ name: shape.value(), color: "#ffb74d", dash: [5, 3], width: 2, x: pts.map((p) => p[AXIS[a]]), y: pts.map((p) => p[AXIS[b]]) });
+    }
     if (trail.length > 1) {
       series.push({ name: "tip trail", color: COLORS[0], x: trail.map((p) => p[AXIS[a]]), y: trail.map((p) => p[AXIS[b]]) });
     }
@@ -143,7 +151,7 @@ export function page(app) {
       return;
     }
     try {
-      await api.command("soft", "POST", "/soft/pressures", { pressures_kpa: values });
+      await api.command("soft", "PUT", "/soft/pressures", { pressures_kpa: values });
       say(msgP, `set-points ${values.map((v) => v.toFixed(1)).join(" / ")} kPa sent`, "ok");
     } catch (err) {
       say(msgP, err.detail || err.message);
@@ -155,11 +163,11 @@ export function page(app) {
     try {
       const segments = info.segments.map((s, i) => ({
         theta_deg: readNumber(cc[i].theta, `${s.name} θ`, { min: 0, max: 180 }),
-        phi_deg: readNumber(cc[i].phi, `${s.name} φ`, { min: -360, max: 360 }),
+        alpha_deg: readNumber(cc[i].phi, `${s.name} α`, { min: -360, max: 360 }),
         length_mm: readNumber(cc[i].length, `${s.name} L`, { min: 0, max: 1000 }),
       }));
-      await api.command("soft", "POST", "/soft/cc", { segments });
-      say(msgC, "CC parameters sent", "ok");
+      const out = await api.command("soft", "PUT", "/soft/cc", { segments });
+      say(msgC, `CC parameters sent: C1 slides ${out.c1_steps.join(", ")} steps; C2 servos ${out.c2_counts.join(", ")} counts`, "ok");
     } catch (err) {
       say(msgC, err.detail || err.message);
     }
@@ -169,8 +177,9 @@ export function page(app) {
     say(msgC, "");
     try {
       const [x, y, z] = tipIn.map((el, i) => readNumber(el, `tip ${"xyz"[i]} (mm)`));
-      const out = await api.command("soft", "POST", "/soft/tip", { x_mm: x, y_mm: y, z_mm: z });
-      say(msgC, `tip target sent${out && out.residual_mm !== undefined ? ` (IK residual ${fmt(out.residual_mm, 2)} mm)` : ""}`, "ok");
+      const out = await api.command("soft", "PUT", "/soft/tip_target", { x_mm: x, y_mm: y, z_mm: z });
+      const q = (out.cc || []).map((c, i) => `C${i + 1} θ ${fmt(c.theta_deg, 1)}° α ${fmt(c.alpha_deg, 1)}° L ${fmt(c.length_mm, 1)} mm`);
+      say(msgC, `tip target sent (IK: ${q.join("; ")})`, "ok");
     } catch (err) {
       say(msgC, err.detail || err.message);
     }
@@ -180,19 +189,19 @@ export function page(app) {
     say(msgT, "");
     const body = { model: modelSel.value };
     try {
-      if (shape.value() === "draw") body.points_mm = trajectoryPoints();
+      if (shape.value() === "draw") body.points = trajectoryPoints().map(([x, y, z]) => ({ x_mm: x, y_mm: y, z_mm: z }));
       else body.shape = shape.value();
     } catch (err) {
       say(msgT, err.message);
       return;
     }
     try {
-      const out = await api.command("soft", "POST", "/soft/run", body);
+      const out = await api.command("soft", "POST", "/soft/runs", body);
       running = out.run_id;
       trail = [];
       errPlot.clear();
       app.setOff(runBtn, true);
-      say(seqMsg, `run #${out.run_id} · ${body.model} · ${body.shape || `${body.points_mm.length} points`}`, "ok");
+      say(seqMsg, `run #${out.run_id} · ${MODEL_LABELS[body.model] || body.model} · ${out.path} (${out.n_points} points, ${out.duration_s.toFixed(1)} s)`, "ok");
       pollTimer = setTimeout(poll, 500);
     } catch (err) {
       say(msgT, err.detail || err.message);
@@ -232,13 +241,14 @@ export function page(app) {
     const rows = [];
     const add = (name, vals, unit) => {
       if (!Array.isArray(vals)) return;
-      rows.push(h("tr", {}, h("td", {}, name), ...vals.map((v) => h("td", { class: "n" }, fmt(v, 2))), h("td", { class: "hint" }, unit)));
+      rows.push(h("tr", {}, h("td", {}, name), ...vals.map((v) => h("td", { class: "n" }, Number.isInteger(v) ? String(v) : fmt(v, 2))), h("td", { class: "hint" }, unit)));
     };
     if (Array.isArray(t)) add("command", t, "");
     else {
       for (const [k, v] of Object.entries(t)) {
-        const unit = k.endsWith("_mm") ? "mm" : k.endsWith("_deg") ? "deg" : k.endsWith("_kpa") ? "kPa" : "";
-        add(k.replace(/_(mm|deg|kpa)$/, ""), v, unit);
+        const m = k.match(/_(mm|deg|kpa|steps|counts)$/);
+        const unit = m ? { mm: "mm", deg: "deg", kpa: "kPa", steps: "steps", counts: "counts" }[m[1]] : "";
+        add(k.replace(/_(mm|deg|kpa|steps|counts)$/, "").toUpperCase(), v, unit);
       }
     }
     clear(tendonBox).append(h("table", { id: "tendon-table" }, h("tbody", {}, rows)));
@@ -309,10 +319,10 @@ export function page(app) {
       plane = segmented(Object.keys(PLANES).map((k) => ({ value: k, label: `${k} plane` })), "xz", () => { drawn = []; redrawPlane(); });
       plane.el.id = "soft-plane";
       shape = segmented([{ value: "draw", label: "Drawn" }, ...info.shapes.map((s) => ({ value: s, label: s }))], info.shapes[0] || "draw",
-        () => { if (shape.value() !== "draw") { drawn = []; redrawPlane(); } });
+        () => { if (shape.value() !== "draw") drawn = []; redrawPlane(); });
       shape.el.id = "soft-shape";
       modelSel = h("select", { id: "soft-model", "aria-label": "model" },
-        info.models.map((m) => h("option", { value: m }, { pure_nn: "pure NN", hybrid: "hybrid (CC + NN)", closed_loop: "closed loop" }[m] || m)));
+        info.models.map((m) => h("option", { value: m }, MODEL_LABELS[m] || m)));
       depth = h("input", { type: "number", id: "soft-depth", step: 1, value: 0 });
       const planeCanvas = h("canvas", { class: "plane", id: "soft-plane-canvas", "aria-label": "workspace plane; drag to draw a trajectory" });
       const pCanvas = h("canvas", { class: "plot", id: "soft-pressure-plot" });
@@ -320,7 +330,7 @@ export function page(app) {
       runBtn = h("button", { type: "button", class: "primary", id: "soft-run", dataset: { cmd: "soft" }, onclick: runTrajectory }, "Run");
       cc = info.segments.map((s, i) => ({
         theta: h("input", { type: "number", step: 1, value: 0, "aria-label": `${s.name} theta`, id: `cc-theta-${i}` }),
-        phi: h("input", { type: "number", step: 5, value: 0, "aria-label": `${s.name} phi`, id: `cc-phi-${i}` }),
+        phi: h("input", { type: "number", step: 5, value: 0, "aria-label": `${s.name} alpha`, id: `cc-alpha-${i}` }),
         length: h("input", { type: "number", step: 1, value: "", "aria-label": `${s.name} length`, id: `cc-len-${i}` }),
       }));
       tipIn = ["x", "y", "z"].map((a) => h("input", { type: "number", step: 1, value: 0, "aria-label": `tip ${a} (mm)`, id: `tip-${a}` }));
@@ -347,7 +357,7 @@ export function page(app) {
               h("dt", {}, "run"), live.run = h("dd", { id: "soft-runid" }, "none"))),
           h("section", { class: "panel" }, h("h3", {}, "Tendon commands"), tendonBox),
           h("section", { class: "panel stack" }, h("h3", {}, "Direct commands"),
-            h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "θ (deg)"), h("th", {}, "φ (deg)"), h("th", {}, "L (mm)"))),
+            h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "θ (deg)"), h("th", {}, "α (deg)"), h("th", {}, "L (mm)"))),
               h("tbody", {}, info.segments.map((s, i) => h("tr", {}, h("td", {}, s.name), h("td", {}, cc[i].theta), h("td", {}, cc[i].phi), h("td", {}, cc[i].length))))),
             h("div", { class: "row" }, h("button", { type: "button", dataset: { cmd: "soft" }, onclick: sendCc }, "Send CC parameters")),
             h("div", { class: "row" }, h("span", { class: "hint" }, "tip target (mm)"), ...tipIn,
