@@ -11,6 +11,7 @@ folder exists. Visiting any page with ``?token=…`` sets the login cookie (the 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -76,6 +77,20 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(status_code=422, content={"detail": str(exc)})
 
 
+def _announce(runtime: Runtime) -> None:
+    """Tell the person starting the server where it is and how to log in (stderr)."""
+    s = runtime.settings
+    tokens = runtime.tokens
+    lines = [f"softmag: rigs {', '.join(f'{n}={r.mode}' for n, r in runtime.rigs.items())}"]
+    viser = runtime.extras.get("viser")
+    if viser is not None:
+        lines.append(f"softmag: viser 3D view on http://{s.viser_host}:{viser.port}/ (no auth)")
+    if tokens.generated:
+        lines.append("softmag: no token configured; generated an operator token. Log in at:")
+        lines.append(f"    {tokens.login_url(s.host, s.port)}")
+    print("\n".join(lines), file=sys.stderr, flush=True)
+
+
 def default_rig_factory() -> RigFactory:
     from server.rigs.registry import build_rigs
 
@@ -95,6 +110,16 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = build_runtime(settings, factory)
+        try:
+            from server.job_kinds import register_job_kinds
+            from server.viser_scenes import start_viser
+
+            register_job_kinds(runtime)
+            start_viser(runtime)
+        except BaseException:
+            runtime.close()
+            raise
+        _announce(runtime)
         app.state.runtime = runtime
         try:
             yield

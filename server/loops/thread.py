@@ -32,6 +32,10 @@ from server.clock import Clock
 
 T = TypeVar("T")
 
+# A self-paced loop overran when its start-to-start interval exceeds this many nominal periods
+# (e.g. a camera frame missed).
+SELF_PACED_OVERRUN = 1.5
+
 
 class LatestCell(Generic[T]):
     """The newest value of something, with a version that increases on every :meth:`set`.
@@ -115,7 +119,8 @@ class LoopStats:
     cycle_p50_s, cycle_p99_s : float
         Cycle execution time percentiles, s.
     overruns : int
-        Cycles (since start) that took longer than the nominal period.
+        Cycles (since start) that took longer than the period (fixed rate), or that started more
+        than 1.5 nominal periods after the previous one (self-paced).
     cycles : int
         Cycles run since start.
     window : int
@@ -297,10 +302,15 @@ class LoopThread:
             duration = end - start
             with self._lock:
                 self._cycles += 1
+                interval = start - self._starts[-1] if self._starts else 0.0
                 self._starts.append(start)
                 self._lateness.append(lateness)
                 self._durations.append(duration)
-                if duration > self.nominal_period_s:
+                if period is not None:
+                    overran = duration > period
+                else:  # the cycle includes waiting for its input: a late input is the overrun
+                    overran = interval > SELF_PACED_OVERRUN * self.nominal_period_s
+                if overran:
                     self._overruns += 1
             if period is not None:
                 next_t += period

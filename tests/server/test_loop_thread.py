@@ -147,3 +147,16 @@ def test_bad_periods_are_refused():
         LoopThread("x", lambda: None, VirtualClock(), period_s=0.0)
     with pytest.raises(ValueError, match="nominal_period_s"):
         LoopThread("x", lambda: None, VirtualClock(), period_s=None)
+
+
+def test_self_paced_overrun_is_a_late_input():
+    clock = VirtualClock()
+    n = [0]
+
+    def cycle():  # 20 Hz camera that drops one frame (a 100 ms gap) at the 10th cycle
+        n[0] += 1
+        clock.advance(0.1 if n[0] == 10 else 0.05)
+
+    loop = LoopThread("cam", cycle, clock, period_s=None, nominal_period_s=0.05)
+    _run_until(loop, 30)
+    assert loop.stats().overruns == 1

@@ -1,0 +1,57 @@
+"""``softmag serve``: the console — both rigs' loops, REST, websockets, viser — in one process."""
+
+from __future__ import annotations
+
+import argparse
+
+from server.cli import CommandError
+from server.config import ConfigError
+
+COMMAND = ("serve",)
+HELP = "run the control station (simulated rigs by default) with its REST/websocket API and viser"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--host", help="address to listen on (default: [server] host, localhost)")
+    parser.add_argument("--port", type=int, help="HTTP port (default: [server] port)")
+    parser.add_argument("--viser-port", type=int, help="viser port (default: [server] viser_port)")
+    parser.add_argument(
+        "--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"]
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+    from pydantic import ValidationError
+
+    from server.app import create_app
+    from server.settings import load_settings
+
+    try:
+        settings = load_settings(args.config).with_overrides(
+            host=args.host, port=args.port, viser_port=args.viser_port
+        )
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err.get("loc", ()))
+        raise CommandError(f"[server] {where}: {err.get('msg')}") from exc
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        ws="websockets-sansio",
+        log_level=args.log_level,
+        lifespan="on",
+    )
+    server = uvicorn.Server(config)
+    try:
+        server.run()
+    except Exception as exc:  # a rig that cannot be built (e.g. hw ports) stops the start
+        raise CommandError(f"cannot start: {exc}") from exc
+    if not server.started:
+        raise CommandError("the server did not start (see the messages above)")
+    return 0

@@ -1,0 +1,171 @@
+"""`softmag serve` as a process, configuration → rigs, viser scenes and the job kinds."""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.rigs.registry import RigConfigError, build_rigs
+from server.store import RunStore
+from tests.server.rig_double import VIEWER, auth, counting_factory, make_settings
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_generates_a_token_prints_a_login_url_and_stops_cleanly(tmp_path):
+    port = _free_port()
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text(
+        f'[server]\nstore_path = "{(tmp_path / "runs.db").as_posix()}"\nviser_enabled = false\n'
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SOFTMAG")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", "--config", str(cfg), "--port", str(port)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    try:
+        token = None
+        deadline = time.monotonic() + 60
+        while token is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            m = re.search(rf"http://localhost:{port}/\?token=(\S+)", line)
+            if m:
+                token = m.group(1)
+        assert token, "no login URL printed"
+        base = f"http://127.0.0.1:{port}"
+        assert httpx.get(f"{base}/api/health", timeout=10).status_code == 401
+        h = httpx.get(f"{base}/api/health", headers=auth(token), timeout=10).json()
+        assert h["role"] == "operator" and set(h["rigs"]) == {"magnetic", "soft"}
+        lease = httpx.post(f"{base}/api/leases/magnetic", headers=auth(token), timeout=10)
+        run = httpx.post(
+            f"{base}/api/magnetic/runs",
+            json={"path": "P1"},
+            headers=auth(token, lease.json()["lease_id"]),
+            timeout=10,
+        )
+        assert run.status_code == 201, run.text
+        time.sleep(0.5)
+    finally:
+        proc.terminate()
+        rc = proc.wait(30)
+    # uvicorn shuts down gracefully on SIGTERM, then re-raises the signal as its exit status
+    assert rc in (0, -15)
+    # the lifespan closed the run as "stopped" and the store cleanly: nothing 'interrupted'
+    store = RunStore(tmp_path / "runs.db")
+    meta = store.get_run(run.json()["run_id"])
+    assert meta["outcome"] == "stopped" and meta["n_samples"] > 0
+    store.close()
+
+
+def test_serve_refuses_a_bad_config(tmp_path):
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[server]\nport = 70000\n")
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2 and "port" in out.stderr
+
+
+def test_hardware_mode_without_hardware_fails_clearly_never_falls_back(tmp_path):
+    s = make_settings(tmp_path)
+    cfg = dict(s.config)
+    cfg["hardware"] = {**cfg["hardware"], "magnetic": {**cfg["hardware"]["magnetic"]}}
+    cfg["hardware"]["magnetic"]["port"] = str(tmp_path / "no-such-tty")
+    s = s.model_copy(
+        update={"rigs": s.rigs.model_copy(update={"magnetic": "hw", "soft": "off"}), "config": cfg}
+    )
+    store = RunStore(tmp_path / "x.db")
+    try:
+        with pytest.raises(RigConfigError, match="mode 'hw': cannot open"):
+            build_rigs(s, store, None)
+    finally:
+        store.close()
+
+
+def test_a_rig_switched_off_answers_503(tmp_path):
+    s = make_settings(tmp_path)
+    s = s.model_copy(update={"rigs": s.rigs.model_copy(update={"magnetic": "off"})})
+
+    def only_soft(settings, store, events):
+        return {"soft": counting_factory()(settings, store, events)["soft"]}
+
+    with TestClient(create_app(s, rig_factory=only_soft, frontend_dir=None)) as c:
+        r = c.get("/api/magnetic/state", headers=auth(VIEWER))
+        assert r.status_code == 503 and "not running" in r.json()["detail"]
+        assert c.get("/api/health", headers=auth(VIEWER)).json()["rigs_off"] == ["magnetic"]
+
+
+def test_viser_scenes_are_created_once_and_follow_the_snapshots(tmp_path):
+    s = make_settings(tmp_path, viser_enabled=True, viser_port=_free_port(), viser_update_hz=50.0)
+    app = create_app(s, frontend_dir=None)
+    with TestClient(app) as c:
+        scenes = app.state.runtime.extras["viser"]
+        h = c.get("/api/health", headers=auth(VIEWER)).json()
+        assert h["viser"] == {
+            "enabled": True,
+            "host": "127.0.0.1",
+            "port": scenes.port,
+            "scenes": ["/soft", "/magnetic"],
+        }
+        assert httpx.get(f"http://127.0.0.1:{scenes.port}/", timeout=10).status_code == 200
+        backbone = scenes.backbone
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not scenes.agent.visible:
+            time.sleep(0.05)
+        assert scenes.agent.visible and scenes.tip.visible
+        # the nodes are the same objects, updated in place, and sit where the snapshots say
+        snap = app.state.runtime.rigs["soft"].state.value
+        time.sleep(0.2)
+        assert scenes.backbone is backbone
+        pts = np.asarray(scenes.backbone.points)
+        assert pts.shape[1:] == (2, 3) and np.all(np.isfinite(pts))
+        tip = snap["tip"]
+        np.testing.assert_allclose(
+            scenes.tip.position,
+            np.array([tip["x_mm"], tip["y_mm"], tip["z_mm"]]) * 1e-3,
+            atol=0.01,  # the twin moved a little between the two reads
+        )
+        assert scenes.updates > 5
+
+
+def test_singularity_job_runs_and_stores_its_result(tmp_path):
+    s = make_settings(tmp_path)
+    app = create_app(s, frontend_dir=None)
+    with TestClient(app) as c:
+        kinds = {k["name"] for k in c.get("/api/jobs/kinds", headers=auth()).json()}
+        assert kinds >= {"magnetic_experiment", "soft_experiment", "soft_dataset",
+                         "singularity_map"}  # fmt: skip
+        body = {"kind": "singularity_map",
+                "params": {"model": "dipole", "pitch_mm": 10, "heading_step_deg": 30}}  # fmt: skip
+        jid = c.post("/api/jobs", json=body, headers=auth()).json()["id"]
+        deadline = time.monotonic() + 30
+        while c.get(f"/api/jobs/{jid}", headers=auth()).json()["status"] == "running":
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        res = c.get(f"/api/jobs/{jid}/result", headers=auth()).json()
+        assert res["status"] == "completed", res
+        assert res["result"]["headings_deg"] == [0.0, 30.0, 60.0, 90.0, 120.0, 150.0]
+        assert 0.0 <= res["result"]["singular_fraction"] <= 1.0
+        bad = {"kind": "singularity_map", "params": {"pitch_mm": 0.01}}
+        assert c.post("/api/jobs", json=bad, headers=auth()).status_code == 422
