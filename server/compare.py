@@ -1,10 +1,11 @@
 """Comparing runs: position (and heading) error of each run, aligned in time, RMS and reduction.
 
-Column convention of a run's samples (what the server's rigs record, and what an experiment should
-record for its runs to be comparable): ``t_s`` (time, s), the measured position ``x_m``, ``y_m``
-(``z_m``) and the target ``target_x_m``, ``target_y_m`` (``target_z_m``); optionally
-``heading_rad`` and ``target_heading_rad``. A run may instead carry its error directly as
-``error_m``.
+Column convention of a run's samples (what the server's rigs and the experiments record): the
+target ``target_x_m``, ``target_y_m`` (``target_z_m``) and the measured position as ``x_m`` …
+or ``measured_x_m`` …; optionally ``heading_rad`` / ``measured_heading_rad`` and
+``target_heading_rad``; or the error directly as ``error_m``. Runs with a ``t_s`` column are
+aligned in time since their first sample; runs without one (point-wise tracking experiments) are
+aligned by sample index.
 """
 
 from __future__ import annotations
@@ -19,23 +20,26 @@ def position_error(columns: list[str], data: np.ndarray) -> np.ndarray:
     position/target columns."""
     if "error_m" in columns:
         return data[:, columns.index("error_m")]
-    axes = [a for a in ("x", "y", "z") if f"{a}_m" in columns and f"target_{a}_m" in columns]
-    if not axes:
+    diffs = []
+    for a in ("x", "y", "z"):
+        target = f"target_{a}_m"
+        measured = next((c for c in (f"{a}_m", f"measured_{a}_m") if c in columns), None)
+        if target in columns and measured is not None:
+            diffs.append(data[:, columns.index(measured)] - data[:, columns.index(target)])
+    if not diffs:
         raise ValueError(
-            "run has neither an error_m column nor matching <axis>_m / target_<axis>_m columns"
+            "run has neither an error_m column nor matching <axis>_m (or measured_<axis>_m) "
+            "and target_<axis>_m columns"
         )
-    diff = np.stack(
-        [data[:, columns.index(f"{a}_m")] - data[:, columns.index(f"target_{a}_m")] for a in axes],
-        axis=-1,
-    )
-    return np.linalg.norm(diff, axis=-1)
+    return np.linalg.norm(np.stack(diffs, axis=-1), axis=-1)
 
 
 def heading_error(columns: list[str], data: np.ndarray) -> np.ndarray | None:
     """Wrapped heading error per sample, shape (n,), rad in (−π, π]; None without headings."""
-    if "heading_rad" not in columns or "target_heading_rad" not in columns:
+    measured = next((c for c in ("heading_rad", "measured_heading_rad") if c in columns), None)
+    if measured is None or "target_heading_rad" not in columns:
         return None
-    d = data[:, columns.index("heading_rad")] - data[:, columns.index("target_heading_rad")]
+    d = data[:, columns.index(measured)] - data[:, columns.index("target_heading_rad")]
     return np.angle(np.exp(1j * d))
 
 
@@ -56,20 +60,20 @@ def compare_runs(
 ) -> dict[str, Any]:
     """Compare runs given as (metadata, columns, samples).
 
-    Each run's error is taken against time since its own first sample and resampled onto a common
-    grid over the time all runs share (``points`` samples), so curves can be overlaid. The
+    Each run's error is taken against time since its own first sample (or against the sample
+    index when any run has no ``t_s``) and resampled onto a common grid over the span all runs
+    share (``points`` samples), so curves can be overlaid. The
     reduction of each run is against the first one: 100·(RMS_first − RMS_run)/RMS_first, %.
     """
     if len(runs) < 2:
         raise ValueError("compare needs at least two runs")
     rows = []
     series = []
+    by_time = all("t_s" in columns for _, columns, _ in runs)
     for meta, columns, data in runs:
         if data.shape[0] < 2:
             raise ValueError(f"run {meta['id']} has fewer than two samples")
-        if "t_s" not in columns:
-            raise ValueError(f"run {meta['id']} has no t_s column")
-        t = data[:, columns.index("t_s")]
+        t = data[:, columns.index("t_s")] if by_time else np.arange(data.shape[0], dtype=float)
         err = position_error(columns, data)
         head = heading_error(columns, data)
         row = {
@@ -79,7 +83,7 @@ def compare_runs(
             "path": meta["path"],
             "outcome": meta["outcome"],
             "n_samples": int(data.shape[0]),
-            "duration_s": float(t[-1] - t[0]),
+            "duration_s": float(t[-1] - t[0]) if by_time else None,
             **_stats_mm(err),
             "rms_heading_deg": None,
         }
@@ -93,7 +97,9 @@ def compare_runs(
     aligned = {}
     for row, (t, err) in zip(rows, series, strict=True):
         ok = np.isfinite(err)
-        aligned[str(row["id"])] = (np.interp(grid, t[ok], err[ok]) * 1e3).tolist()
+        aligned[str(row["id"])] = (
+            (np.interp(grid, t[ok], err[ok]) * 1e3).tolist() if ok.any() else [None] * grid.size
+        )
     ref = rows[0]["rms_mm"]
     reduction = {}
     for row in rows:
@@ -104,6 +110,10 @@ def compare_runs(
     return {
         "reference_id": rows[0]["id"],
         "runs": rows,
-        "aligned": {"t_s": grid.tolist(), "error_mm": aligned},
+        "aligned": {
+            "axis": "t_s" if by_time else "sample",
+            "t_s": grid.tolist(),
+            "error_mm": aligned,
+        },
         "reduction_pct": reduction,
     }

@@ -55,7 +55,7 @@ class CompareRow(BaseModel):
     path: str | None
     outcome: str
     n_samples: int
-    duration_s: float
+    duration_s: float | None
     rms_mm: float | None
     mean_mm: float | None
     std_mm: float | None
