@@ -23,7 +23,8 @@ export function niceTicks(lo, hi, count = 5) {
 function fmt(v) {
   const a = Math.abs(v);
   if (a === 0) return "0";
-  if (a >= 1000 || a < 0.01) return v.toExponential(1);
+  if (a >= 1e5 || a < 0.01) return v.toExponential(1);
+  if (a >= 1000) return v.toFixed(0);
   if (a >= 100) return v.toFixed(0);
   if (a >= 10) return v.toFixed(1).replace(/\.0$/, "");
   return v.toFixed(2).replace(/0+$/, "").replace(/\.$/, "");
@@ -250,8 +251,13 @@ export class TimePlot extends LinePlot {
     this.series = this.data;
   }
 
-  push(t, values) {
-    if (!Number.isFinite(t)) return;
+  // Times are shown from the first sample this plot received (the loops' clocks have arbitrary
+  // origins); a jump backwards (a new stream) restarts the origin.
+  push(tAbs, values) {
+    if (!Number.isFinite(tAbs)) return;
+    if (this.t0 === undefined || tAbs < this.lastAbs) this.t0 = tAbs;
+    this.lastAbs = tAbs;
+    const t = tAbs - this.t0;
     for (let i = 0; i < this.data.length; i++) {
       const s = this.data[i];
       if (s.x.length && t < s.x[s.x.length - 1]) {
@@ -273,6 +279,7 @@ export class TimePlot extends LinePlot {
   }
 
   clear() {
+    this.t0 = undefined;
     for (const s of this.data) {
       s.x.length = 0;
       s.y.length = 0;

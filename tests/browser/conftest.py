@@ -156,6 +156,7 @@ class Console:
 
     def shot(self, name: str) -> None:
         SHOTS.mkdir(parents=True, exist_ok=True)
+        self.page.evaluate("window.scrollTo(0, 0)")  # the sticky top bar stays on top
         self.page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=True)
 
 

@@ -26,7 +26,7 @@ PAGES = {
 }
 
 
-def _draw_on_dish(console, dx_px: float = 70, dy_px: float = 40, steps: int = 24) -> None:
+def _draw_on_dish(console, dx_px: float = 45, dy_px: float = 25, steps: int = 20) -> None:
     """Press, drag a straight stroke through the dish centre, release."""
     page = console.page
     box = page.locator("#dish").bounding_box()
@@ -67,7 +67,7 @@ def test_drawn_path_runs_with_the_fea_model(console, server):
     _draw_on_dish(console)
     expect(page.locator("#mag-msg")).to_contain_text("waypoints")
     page.click("#mag-model button[data-value=fea]")
-    page.fill("#mag-speed", "6")
+    page.fill("#mag-speed", "4")
     page.click("#mag-run")
     run_id = _run_id(page)
     meta = server.api("GET", f"/runs/{run_id}")
@@ -109,9 +109,9 @@ def test_dipole_and_fea_runs_of_one_path_compare(console, server):
     page = console.page
     console.goto("magnetic")
     page.click("#mag-source button[data-value=draw]")
-    _draw_on_dish(console, dx_px=60, dy_px=-30)
+    _draw_on_dish(console, dx_px=40, dy_px=-25)
     page.click("#mag-model button[data-value=both]")
-    page.fill("#mag-speed", "6")
+    page.fill("#mag-speed", "4")
     page.fill("#mag-trials", "1")
     page.click("#mag-run")
     first = _run_id(page)
