@@ -1,0 +1,262 @@
+"""``softmag bench server``: loop jitter with and without streaming/REST load.
+
+Starts the server (both simulated rigs, real time) on an ephemeral localhost port in this
+process, measures each loop's jitter (p50/p99 of |start − scheduled start|; for the self-paced
+magnetic loop, of the interval about its mean) over ``--seconds`` with no clients (the baseline),
+then again while a separate load process keeps ``--clients`` websocket clients on ``/ws/<rig>`` at
+``--rate-hz`` and sends ``--rest-rps`` REST requests per second. Goal: the loaded p99 within 1 ms
+of the baseline p99 (the fixed-rate 100 Hz pressure loop is the one the goal is about).
+
+All traffic goes to 127.0.0.1; the load is bounded in count and time and stops by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import multiprocessing as mp
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from server.cli import CommandError, emit
+
+COMMAND = ("bench", "server")
+HELP = "loop jitter p50/p99 with 0 and with N websocket clients + REST load"
+
+TOKEN = "bench-operator-token"
+REST_PATHS = ("/api/health", "/api/runs?limit=5")  # plus /api/<rig>/state of each rig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
+    parser.add_argument("--seconds", type=float, default=10.0, help="measurement per phase, s")
+    parser.add_argument("--warmup", type=float, default=3.0, help="settling before each phase, s")
+    parser.add_argument("--clients", type=int, default=20, help="websocket clients under load")
+    parser.add_argument("--rate-hz", type=float, default=50.0, help="stream rate per client")
+    parser.add_argument("--rest-rps", type=float, default=200.0, help="REST requests per second")
+    parser.add_argument(
+        "--rigs",
+        default="magnetic,soft",
+        help="rigs to run, comma-separated (e.g. 'soft' to measure without the magnetic twin)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+# ---------------------------------------------------------------------------- the load process
+async def _load(
+    base: str, rigs: list[str], clients: int, rate_hz: float, rps: float, seconds: float
+) -> dict[str, Any]:
+    import httpx
+    from websockets.asyncio.client import connect
+
+    ws_base = base.replace("http://", "ws://")
+    deadline = asyncio.get_running_loop().time() + seconds
+    received = [0] * clients
+    rest = {"ok": 0, "error": 0, "latency_s": []}
+
+    async def ws_client(i: int) -> None:
+        rig = rigs[i % len(rigs)]
+        url = f"{ws_base}/ws/{rig}?token={TOKEN}&rate_hz={rate_hz}"
+        async with connect(url, max_size=None) as ws:
+            while asyncio.get_running_loop().time() < deadline:
+                try:
+                    await asyncio.wait_for(ws.recv(), timeout=1.0)
+                    received[i] += 1
+                except TimeoutError:
+                    continue
+
+    async def one(client: httpx.AsyncClient, path: str) -> None:
+        t0 = time.perf_counter()
+        try:
+            r = await client.get(path)
+            rest["ok" if r.status_code == 200 else "error"] += 1
+        except httpx.HTTPError:
+            rest["error"] += 1
+        rest["latency_s"].append(time.perf_counter() - t0)
+
+    async def rest_load() -> None:
+        limits = httpx.Limits(max_connections=32)
+        headers = {"Authorization": f"Bearer {TOKEN}"}
+        async with httpx.AsyncClient(
+            base_url=base, headers=headers, limits=limits, timeout=10
+        ) as client:
+            loop = asyncio.get_running_loop()
+            next_t, k, tasks = loop.time(), 0, set()
+            paths = [*REST_PATHS, *(f"/api/{r}/state" for r in rigs)]
+            while loop.time() < deadline:
+                task = asyncio.create_task(one(client, paths[k % len(paths)]))
+                tasks.add(task)
+                task.add_done_callback(tasks.discard)
+                k += 1
+                next_t += 1.0 / rps
+                await asyncio.sleep(max(0.0, next_t - loop.time()))
+            if tasks:
+                await asyncio.wait(tasks, timeout=10)
+
+    await asyncio.gather(*(ws_client(i) for i in range(clients)), rest_load())
+    lat = sorted(rest["latency_s"]) or [0.0]
+    return {
+        "ws_messages_per_client_per_s": [n / seconds for n in received],
+        "rest_ok": rest["ok"],
+        "rest_errors": rest["error"],
+        "rest_rps": rest["ok"] / seconds,
+        "rest_latency_p50_ms": 1e3 * lat[len(lat) // 2],
+        "rest_latency_p99_ms": 1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))],
+    }
+
+
+def _load_process(base, rigs, clients, rate, rps, seconds, out) -> None:
+    try:
+        out.put(asyncio.run(_load(base, rigs, clients, rate, rps, seconds)))
+    except Exception as exc:
+        out.put({"error": f"{type(exc).__name__}: {exc}"})
+
+
+# ---------------------------------------------------------------------------- the server side
+def _loop_figures(runtime: Any) -> dict[str, dict[str, float]]:
+    out = {}
+    for rig in runtime.rigs.values():
+        for name, loop in rig.loops.items():
+            st = loop.stats()
+            out[name] = {
+                "nominal_hz": 1.0 / st.nominal_period_s,
+                "rate_hz": st.rate_hz,
+                "jitter_p50_ms": 1e3 * st.jitter_p50_s,
+                "jitter_p99_ms": 1e3 * st.jitter_p99_s,
+                "jitter_max_ms": 1e3 * st.jitter_max_s,
+                "overruns": st.overruns,
+                "cycles": st.cycles,
+            }
+    return out
+
+
+def _reset(runtime: Any) -> None:
+    for rig in runtime.rigs.values():
+        for loop in rig.loops.values():
+            loop.reset_stats()
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import create_app
+    from server.config import ConfigError
+    from server.settings import load_settings
+
+    if args.seconds <= 0 or args.warmup < 0 or args.clients < 0 or args.rest_rps < 0:
+        raise CommandError("--seconds must be > 0; --warmup, --clients, --rest-rps >= 0")
+    if not 0 < args.rate_hz <= 200:
+        raise CommandError("--rate-hz must be in (0, 200]")
+    wanted = {r.strip() for r in args.rigs.split(",") if r.strip()}
+    if not wanted or not wanted <= {"magnetic", "soft"}:
+        raise CommandError("--rigs must name some of: magnetic, soft")
+    tmp = Path(tempfile.mkdtemp(prefix="softmag-bench-"))
+    try:
+        base_settings = load_settings(args.config)
+        modes = {
+            n: (getattr(base_settings.rigs, n) if n in wanted else "off")
+            for n in ("magnetic", "soft")
+        }
+        settings = base_settings.with_overrides(
+            rigs=base_settings.rigs.model_copy(update=modes),
+            host="127.0.0.1",
+            port=0,
+            store_path=str(tmp / "runs.db"),
+            viser_enabled=False,
+            operator_token=TOKEN,
+            viewer_token="",
+        )
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from exc
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=0, log_level="error", ws="websockets-sansio"
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    t_end = time.monotonic() + 120
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > t_end:
+            raise CommandError("the server did not start")
+        time.sleep(0.05)
+    port = server.servers[0].sockets[0].getsockname()[1]
+    base = f"http://127.0.0.1:{port}"
+    runtime = app.state.runtime
+    load_avg = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    try:
+        time.sleep(args.warmup)
+        _reset(runtime)
+        time.sleep(args.seconds)
+        idle = _loop_figures(runtime)
+
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        proc = ctx.Process(
+            target=_load_process,
+            args=(
+                base,
+                sorted(wanted),
+                args.clients,
+                args.rate_hz,
+                args.rest_rps,
+                args.warmup + args.seconds,
+                q,
+            ),
+        )
+        proc.start()
+        time.sleep(args.warmup)
+        _reset(runtime)
+        time.sleep(args.seconds)
+        loaded = _loop_figures(runtime)
+        load = q.get(timeout=args.warmup + args.seconds + 60)
+        proc.join(30)
+    finally:
+        server.should_exit = True
+        thread.join(30)
+    if "error" in load:
+        raise CommandError(f"load process failed: {load['error']}")
+    rates = load.pop("ws_messages_per_client_per_s")
+    load["ws_clients"] = args.clients
+    load["ws_rate_hz_asked"] = args.rate_hz
+    load["ws_rate_hz_min"] = min(rates) if rates else 0.0
+    load["ws_rate_hz_mean"] = sum(rates) / len(rates) if rates else 0.0
+    delta = {name: loaded[name]["jitter_p99_ms"] - idle[name]["jitter_p99_ms"] for name in idle}
+    result = {
+        "seconds": args.seconds,
+        "rigs": sorted(wanted),
+        "load_average_before": os.getloadavg(),
+        "gil_switch_interval_s": settings.gil_switch_interval_s,
+        "no_load": idle,
+        "load": loaded,
+        "load_generator": load,
+        "p99_delta_ms": delta,
+        "goal_p99_delta_ms": 1.0,
+        "goal_met": {name: d <= 1.0 for name, d in delta.items()},
+    }
+    lines = [
+        f"softmag bench server: rigs {', '.join(sorted(wanted))}; {args.seconds:g} s per phase, "
+        f"load = {args.clients} websocket clients at {args.rate_hz:g} Hz + {args.rest_rps:g} "
+        f"REST req/s (separate process); load average before: {load_avg}",
+        f"{'loop':18s} {'nominal':>8s} {'rate 0':>8s} {'p50 0':>8s} {'p99 0':>8s} "
+        f"{'rate L':>8s} {'p50 L':>8s} {'p99 L':>8s} {'Δp99':>7s} goal",
+    ]
+    for name in idle:
+        a, b = idle[name], loaded[name]
+        verdict = "met" if delta[name] <= 1 else "MISSED"
+        lines.append(
+            f"{name:18s} {a['nominal_hz']:6.1f}Hz {a['rate_hz']:6.1f}Hz "
+            f"{a['jitter_p50_ms']:6.3f}ms {a['jitter_p99_ms']:6.3f}ms {b['rate_hz']:6.1f}Hz "
+            f"{b['jitter_p50_ms']:6.3f}ms {b['jitter_p99_ms']:6.3f}ms {delta[name]:+6.3f} {verdict}"
+        )
+    lines.append(
+        f"load achieved: ws {load['ws_rate_hz_mean']:.1f} Hz mean / {load['ws_rate_hz_min']:.1f} "
+        f"min per client; REST {load['rest_rps']:.0f} req/s ok, {load['rest_errors']} errors, "
+        f"latency p50 {load['rest_latency_p50_ms']:.1f} ms p99 {load['rest_latency_p99_ms']:.1f} ms"
+    )
+    emit(result, as_json=args.json, text="\n".join(lines))
+    return 0
