@@ -228,14 +228,17 @@ class Console {
     for (const a of document.querySelectorAll("#nav a")) a.classList.toggle("active", a.dataset.page === key);
     if (this.page && this.page.unmount) this.page.unmount();
     const view = document.getElementById("view");
-    view.replaceChildren();
+    view.replaceChildren(h("p", { class: "hint" }, "loading…"));
+    view.dataset.page = "";
     this.pageName = key;
     const mod = await PAGES[key]();
     if (this.pageName !== key) return;
     this.page = mod.page(this);
-    view.dataset.page = key;
+    view.replaceChildren();
     await this.page.mount(view);
+    if (this.pageName !== key) return;
     this.interlock(view);
+    view.dataset.page = key; // the page is ready (the browser tests wait for this)
     document.title = `softmag · ${key}`;
   }
 

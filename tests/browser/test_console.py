@@ -184,3 +184,25 @@ def test_inputs_are_checked_in_the_page_and_refusals_show_the_servers_message(co
     detail = resp.json()["detail"]
     expect(page.locator("#soft-c-msg")).to_have_text(detail)
     console.shot("refused-input")
+
+
+def test_a_long_job_shows_progress_and_can_be_cancelled(console):
+    page = console.page
+    console.goto("jobs")
+    page.select_option("#job-kind", "singularity_map")
+    page.fill("#job-fields input[name=pitch_mm]", "1")
+    page.fill("#job-fields input[name=heading_step_deg]", "0.25")
+    page.click("#job-start")
+    expect(page.locator("#jobs-msg")).to_contain_text("started")
+    job_id = int(re.search(r"job (\d+)", page.locator("#jobs-msg").inner_text()).group(1))
+    row = page.locator(f"#jobs-table tr[data-job='{job_id}']")
+    expect(row).to_contain_text("running")
+    page.wait_for_function(
+        "id => { const r = document.querySelector(`#jobs-table tr[data-job='${id}'] .progress`);"
+        " return r && parseInt(r.textContent) > 0; }",
+        arg=job_id,
+        timeout=30_000,
+    )
+    console.shot("jobs-running")
+    row.locator("button", has_text="Cancel").click()
+    expect(row).to_contain_text("cancelled", timeout=20_000)

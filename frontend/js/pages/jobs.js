@@ -10,11 +10,29 @@ function progressBar(job) {
     h("div", { style: `width:${pct}%` }), h("span", {}, `${pct}%`));
 }
 
+const UNITS = { mm: "mm", deg: "deg", s: "s", kpa: "kPa", a: "A", hz: "Hz", pa: "Pa", m: "m" };
+
+// "pitch_mm" -> "pitch (mm)": the unit in the name, shown as a unit.
+export function paramLabel(name) {
+  const m = name.match(/^(.*)_([a-z]+)$/);
+  if (m && UNITS[m[2]]) return `${m[1].replace(/_/g, " ")} (${UNITS[m[2]]})`;
+  return name.replace(/_/g, " ");
+}
+
 // One input per top-level parameter of a job kind's JSON schema.
 function paramField(name, schema, required) {
   const s = schema.anyOf ? schema.anyOf.find((x) => x.type && x.type !== "null") || schema : schema;
-  const label = `${schema.title || name}${required ? " *" : ""}`;
+  const label = `${paramLabel(name)}${required ? " *" : ""}`;
   let input;
+  const items = s.items || {};
+  if (s.type === "array" && items.enum) {
+    // A set of choices: one checkbox each, the default ones ticked.
+    const chosen = new Set(Array.isArray(schema.default) ? schema.default : []);
+    const group = h("span", { class: "row", dataset: { kind: "choices", name } },
+      items.enum.map((v) => h("label", { class: "inline" },
+        h("input", { type: "checkbox", value: v, checked: chosen.has(v), dataset: { choice: name } }), v)));
+    return h("fieldset", { title: schema.description || "" }, h("legend", {}, label), group);
+  }
   if (s.enum) {
     input = h("select", { name }, s.enum.map((v) => h("option", { value: v, selected: v === schema.default }, v)));
   } else if (s.type === "boolean") {
@@ -34,6 +52,10 @@ function paramField(name, schema, required) {
 
 function readParams(form) {
   const params = {};
+  for (const group of form.querySelectorAll("[data-kind=choices]")) {
+    const picked = [...group.querySelectorAll("input:checked")].map((c) => c.value);
+    if (picked.length) params[group.dataset.name] = picked;
+  }
   for (const input of form.querySelectorAll("[name]")) {
     const kind = input.dataset.kind;
     if (input.type === "checkbox") {
@@ -62,7 +84,7 @@ export function jobsTable(app, jobs, onChange, msg) {
     h("thead", {}, h("tr", {}, h("th", {}, "#"), h("th", {}, "kind"), h("th", {}, "status"),
       h("th", {}, "progress"), h("th", {}, "message"), h("th", {}, "started"), h("th", {}, ""))),
     h("tbody", {}, jobs.map((j) => {
-      const cancel = h("button", { type: "button", class: "stop", dataset: { cmd: "any" },
+      const cancel = h("button", { type: "button", class: "stop", disabled: app.role !== "operator",
         onclick: async () => {
           try {
             await api.post(`/jobs/${j.id}/cancel`, {});
@@ -111,7 +133,7 @@ export function page(app) {
       listBox = h("div", { class: "scroll" });
       const formBox = h("div", { class: "stack" });
       const kindSel = h("select", { id: "job-kind", "aria-label": "job kind" });
-      const fields = h("div", { class: "row", style: "align-items:flex-end" });
+      const fields = h("div", { class: "row", style: "align-items:flex-end", id: "job-fields" });
       const help = h("p", { class: "hint" });
       let kinds = [];
       const showKind = () => {
@@ -124,7 +146,7 @@ export function page(app) {
         for (const [name, schema] of Object.entries(props)) fields.append(paramField(name, schema, req.has(name)));
       };
       kindSel.addEventListener("change", showKind);
-      const start = h("button", { type: "button", class: "primary", dataset: { cmd: "any" }, onclick: async () => {
+      const start = h("button", { type: "button", class: "primary", id: "job-start", dataset: { cmd: "any" }, onclick: async () => {
         try {
           const params = readParams(fields);
           const job = await api.post("/jobs", { kind: kindSel.value, params });
