@@ -169,3 +169,15 @@ def test_singularity_job_runs_and_stores_its_result(tmp_path):
         assert 0.0 <= res["result"]["singular_fraction"] <= 1.0
         bad = {"kind": "singularity_map", "params": {"pitch_mm": 0.01}}
         assert c.post("/api/jobs", json=bad, headers=auth()).status_code == 422
+
+
+def test_console_is_served_at_root_when_frontend_exists(tmp_path):
+    front = tmp_path / "frontend"
+    front.mkdir()
+    (front / "index.html").write_text("<!doctype html><title>softmag</title>")
+    app = create_app(make_settings(tmp_path), rig_factory=counting_factory(), frontend_dir=front)
+    with TestClient(app) as c:
+        r = c.get("/")
+        assert r.status_code == 200 and "<title>softmag</title>" in r.text
+        assert c.get("/api/health").status_code == 401  # the API is not shadowed by the mount
+        assert c.get("/openapi.json").status_code == 200
