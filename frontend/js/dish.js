@@ -58,6 +58,13 @@ export class DishView {
   }
 
   _down(e) {
+    if (this.onPick) {
+      // One click picks a point (e.g. a pose to hold) instead of drawing.
+      const pick = this.onPick;
+      this.onPick = null;
+      pick(this.toMm(e));
+      return;
+    }
     if (!this.drawEnabled()) return;
     this.canvas.setPointerCapture(e.pointerId);
     this.drawing = true;

@@ -388,6 +388,20 @@ export function page(app) {
       modelSel = segmented([{ value: "dipole", label: "Dipole" }, { value: "fea", label: "FEA table" }, { value: "both", label: "Both in turn" }], "fea");
       modelSel.el.id = "mag-model";
       runBtn = h("button", { type: "button", class: "primary", id: "mag-run", dataset: { cmd: "magnetic" }, onclick: run }, "Run");
+      const holdBtn = h("button", { type: "button", id: "mag-hold", dataset: { cmd: "magnetic" }, title: "then click on the dish",
+        onclick: () => {
+          say(msg, "click on the dish where the needle should hold (heading from the heading box)", "ok");
+          dish.onPick = async ([x, y]) => {
+            try {
+              checkPoints([[x, y]]);
+              const hd = readNumber(inputs.heading, "heading (deg)", { min: -180, max: 180 });
+              await api.command("magnetic", "PUT", "/magnetic/target", { x_mm: x, y_mm: y, heading_deg: hd });
+              say(msg, `holding at (${x.toFixed(1)}, ${y.toFixed(1)}) mm, ${hd}°`, "ok");
+            } catch (err) {
+              say(msg, err.detail || err.message);
+            }
+          };
+        } }, "Hold at a point…");
       stopBtn = h("button", { type: "button", class: "stop", id: "mag-stop", dataset: { cmd: "magnetic" }, onclick: stop }, "Stop");
       mapSel = segmented([{ value: "none", label: "None" }, { value: "field", label: "Field |B|" },
         { value: "gradient", label: "Gradient" }, { value: "singularity", label: "Singularity" }], "none", loadMap);
@@ -422,7 +436,7 @@ export function page(app) {
             h("fieldset", {}, h("legend", {}, "model"), modelSel.el),
             h("div", { class: "row" }, mk("speed (mm/s)", inputs.speed),
               h("span", { class: "limits" }, "max. set by the server"), mk("trials", inputs.trials)),
-            h("div", { class: "row" }, runBtn, stopBtn), seqMsg, msg),
+            h("div", { class: "row" }, runBtn, stopBtn, h("span", { class: "spacer" }), holdBtn), seqMsg, msg),
           h("section", { class: "panel stack" }, h("h2", {}, "Model maps"),
             mapSel.el,
             h("div", { class: "row" }, mk("model", mapModel), mapCoil),

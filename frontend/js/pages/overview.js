@@ -1,23 +1,25 @@
 // Overview: both rigs' status (mode, loops, faults, run, lease), the station, the event log.
 
-import { clear, fmt, fmtClock, h } from "../ui.js";
+import * as api from "../api.js";
+import { clear, fmt, fmtClock, h, say } from "../ui.js";
+import { jobsTable } from "./jobs.js";
 
 function loopTable(loops) {
   const rows = Object.values(loops).map((l) =>
     h("tr", {},
       h("td", {}, l.name),
-      h("td", { class: "n" }, fmt(l.rate_hz, 1)),
-      h("td", { class: "n" }, fmt(l.nominal_period_s * 1e3, 1)),
-      h("td", { class: "n" }, fmt(l.jitter_p50_s * 1e3, 2)),
-      h("td", { class: "n" }, fmt(l.jitter_p99_s * 1e3, 2)),
+      h("td", { class: `n ${l.rate_hz < 0.9 / l.nominal_period_s ? "warn-text" : ""}`,
+        title: "below 90 % of the nominal rate is shown in amber" }, fmt(l.rate_hz, 1)),
+      h("td", { class: "n" }, fmt(1 / l.nominal_period_s, 0)),
+      h("td", { class: "n" }, `${fmt(l.jitter_p50_s * 1e3, 2)} / ${fmt(l.jitter_p99_s * 1e3, 2)}`),
       h("td", { class: "n" }, String(l.overruns)),
       h("td", { class: l.state === "fault" ? "bad-text" : l.state === "held" ? "warn-text" : "ok-text" },
         l.state, l.fault ? ` — ${l.fault}` : ""),
     ));
   return h("div", { style: "overflow-x:auto" }, h("table", {},
     h("thead", {}, h("tr", {},
-      h("th", {}, "loop"), h("th", { class: "n" }, "rate (Hz)"), h("th", { class: "n" }, "period (ms)"),
-      h("th", { class: "n" }, "p50 jitter (ms)"), h("th", { class: "n" }, "p99 jitter (ms)"),
+      h("th", {}, "loop"), h("th", { class: "n" }, "rate (Hz)"), h("th", { class: "n" }, "nominal (Hz)"),
+      h("th", { class: "n" }, "jitter p50 / p99 (ms)"),
       h("th", { class: "n" }, "overruns"), h("th", {}, "state"))),
     h("tbody", {}, rows)));
 }
@@ -60,6 +62,18 @@ export function page(app) {
   let rigsBox;
   let stationBox;
   let logBox;
+  let jobsBox;
+  let jobsMsg;
+  let offJobs;
+
+  async function renderJobs() {
+    try {
+      const jobs = (await api.get("/jobs")).slice(0, 5);
+      clear(jobsBox).append(jobsTable(app, jobs, renderJobs, jobsMsg));
+    } catch (err) {
+      say(jobsMsg, err.detail || err.message);
+    }
+  }
 
   function render(health) {
     clear(rigsBox).append(
@@ -91,12 +105,19 @@ export function page(app) {
       rigsBox = h("div", { class: "grid cols-2" });
       stationBox = h("section", { class: "panel" });
       logBox = h("div", { class: "log", id: "event-log", style: "max-height:360px" });
+      jobsBox = h("div", { id: "ov-jobs" });
+      jobsMsg = h("div", { class: "msg" });
       view.append(
         h("div", { class: "grid" },
           rigsBox,
-          h("div", { class: "grid cols-2" }, stationBox,
+          h("div", { class: "grid cols-2" },
+            h("div", { class: "stack" }, stationBox,
+              h("section", { class: "panel" }, h("div", { class: "row" }, h("h2", {}, "Long jobs"), h("span", { class: "spacer" }),
+                h("a", { href: "#/jobs" }, "all jobs / start one")), jobsBox, jobsMsg)),
             h("section", { class: "panel" }, h("h2", {}, "Event log"), logBox))),
       );
+      renderJobs();
+      offJobs = app.onJobs(renderJobs);
       appendEvents(app.events.slice(-500));
       offHealth = app.onHealth(render);
       offEvents = app.onEvents(appendEvents);
@@ -104,6 +125,7 @@ export function page(app) {
     unmount() {
       offHealth?.();
       offEvents?.();
+      offJobs?.();
     },
   };
 }

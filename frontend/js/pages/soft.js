@@ -43,6 +43,7 @@ export function page(app) {
   let running = null;
   let pollTimer;
   let cc = [];
+  let runTargets = null; // the running trajectory's target points (mm)
   let tipIn = [];
 
   function ranges() {
@@ -55,13 +56,16 @@ export function page(app) {
     const [ra, rb] = ranges();
     const series = [];
     if (ra && rb) {
-      series.push({ name: "workspace", color: "#546e7a", dash: [3, 3], width: 1,
+      series.push({ name: "targets' extent", color: "#546e7a", dash: [3, 3], width: 1,
         x: [ra[0], ra[1], ra[1], ra[0], ra[0]], y: [rb[0], rb[0], rb[1], rb[1], rb[0]] });
     }
     if (drawn.length) series.push({ name: "trajectory", color: "#ffb74d", width: 2, x: drawn.map((p) => p[0]), y: drawn.map((p) => p[1]) });
     else if (shape && info.shapePoints[shape.value()]) {
       const pts = info.shapePoints[shape.value()];
       series.push({ name: shape.value(), color: "#ffb74d", dash: [5, 3], width: 2, x: pts.map((p) => p[AXIS[a]]), y: pts.map((p) => p[AXIS[b]]) });
+    }
+    if (runTargets) {
+      series.push({ name: "run targets", color: "#81c784", points: 2, x: runTargets.map((p) => p[AXIS[a]]), y: runTargets.map((p) => p[AXIS[b]]) });
     }
     if (trail.length > 1) {
       series.push({ name: "tip trail", color: COLORS[0], x: trail.map((p) => p[AXIS[a]]), y: trail.map((p) => p[AXIS[b]]) });
@@ -78,6 +82,26 @@ export function page(app) {
     }
     depth.previousElementSibling.textContent = `${c} (mm)`;
     planePlot.setSeries(series);
+  }
+
+  // Show a shape in the plane it spans most (the plane of a circle, rectangle or triangle), at
+  // its mean depth.
+  function fitPlaneToShape() {
+    const pts = info.shapePoints[shape.value()];
+    if (!pts || !pts.length) return;
+    const spread = [0, 1, 2].map((k) => Math.max(...pts.map((p) => p[k])) - Math.min(...pts.map((p) => p[k])));
+    let best = "xz";
+    let area = -1;
+    for (const [name, [a, b]] of Object.entries(PLANES)) {
+      const s2 = spread[AXIS[a]] * spread[AXIS[b]];
+      if (s2 > area) {
+        area = s2;
+        best = name;
+      }
+    }
+    plane.set(best);
+    const c = PLANES[best][2];
+    depth.value = (pts.reduce((acc, p) => acc + p[AXIS[c]], 0) / pts.length).toFixed(0);
   }
 
   function planePoint(e) {
@@ -199,6 +223,12 @@ export function page(app) {
       const out = await api.command("soft", "POST", "/soft/runs", body);
       running = out.run_id;
       trail = [];
+      try {
+        const tr = await api.get("/soft/trajectory");
+        if (tr.points_mm) runTargets = tr.points_mm;
+      } catch {
+        runTargets = null;
+      }
       errPlot.clear();
       app.setOff(runBtn, true);
       say(seqMsg, `run #${out.run_id} · ${MODEL_LABELS[body.model] || body.model} · ${out.path} (${out.n_points} points, ${out.duration_s.toFixed(1)} s)`, "ok");
@@ -319,7 +349,7 @@ export function page(app) {
       plane = segmented(Object.keys(PLANES).map((k) => ({ value: k, label: `${k} plane` })), "xz", () => { drawn = []; redrawPlane(); });
       plane.el.id = "soft-plane";
       shape = segmented([{ value: "draw", label: "Drawn" }, ...info.shapes.map((s) => ({ value: s, label: s }))], info.shapes[0] || "draw",
-        () => { if (shape.value() !== "draw") drawn = []; redrawPlane(); });
+        () => { if (shape.value() !== "draw") { drawn = []; fitPlaneToShape(); } redrawPlane(); });
       shape.el.id = "soft-shape";
       modelSel = h("select", { id: "soft-model", "aria-label": "model" },
         info.models.map((m) => h("option", { value: m }, MODEL_LABELS[m] || m)));
@@ -377,6 +407,7 @@ export function page(app) {
       const [, , c] = PLANES[plane.value()];
       const rc = info.workspace[c];
       if (rc) depth.value = ((rc[0] + rc[1]) / 2).toFixed(0);
+      fitPlaneToShape();
       redrawPlane();
       offState = app.streams.soft.on(onState);
     },
