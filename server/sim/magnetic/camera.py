@@ -56,7 +56,7 @@ class CameraParams:
     rim: tuple[int, int, int]
     needle: tuple[int, int, int]
     marker: tuple[int, int, int]
-    noise_bank: int = 8
+    noise_bank: int = 4
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> CameraParams:
@@ -144,9 +144,12 @@ class Renderer:
         clean = np.round(clean).astype(np.uint8)
         self.clean = _blur(clean, params.blur_sigma)
         bank = []
+        base = self.clean.astype(np.float32)
         for _ in range(max(1, params.noise_bank)):
-            noise = rng.normal(0.0, params.noise_sigma, self.clean.shape).astype(np.float32)
-            bank.append(np.clip(self.clean + noise, 0, 255).astype(np.uint8))
+            noise = rng.standard_normal(self.clean.shape, dtype=np.float32)
+            noise *= params.noise_sigma
+            noise += base
+            bank.append(np.clip(noise, 0, 255, out=noise).astype(np.uint8))
         self.bank = bank
         half = 0.5 * params.needle_length * s + 4 * params.blur_sigma + 6
         self._half_roi = int(np.ceil(half))
