@@ -853,6 +853,13 @@ def run_experiment(
     }
 
 
+def _format_p(p: float | None) -> str:
+    if p is None:
+        return "-"
+    # below the smallest double the t distribution's tail underflows to 0
+    return "<1e-300" if p == 0 else f"{p:.1e}"
+
+
 def format_report(result: Mapping[str, Any]) -> str:
     """The human-readable table of :func:`run_experiment`'s result."""
     lines = [
@@ -888,7 +895,7 @@ def format_report(result: Mapping[str, Any]) -> str:
             lines.append(
                 f"{shape:<10} {cell('pure_nn'):>15} {cell('hybrid'):>15} {cell('cc_prior'):>15} "
                 f"{(f'{red:.1f} %' if red is not None else '-'):>9} "
-                f"{(f'{p:.1e}' if p is not None else '-'):>9}  {paper_cell:>19}"
+                f"{_format_p(p):>9}  {paper_cell:>19}"
             )
         if "average_reduction_pct" in table:
             lines.append(
