@@ -168,3 +168,35 @@ def test_hybrid_beats_pure_nn_on_a_small_dataset(data):
     # pure network learns the whole inverse from the same 640 training samples
     assert hybrid_mm < 0.5 * pure_mm
     assert hybrid_mm < 0.2 * prior_mm
+
+
+@pytest.mark.slow
+def test_hybrid_with_cc_ik_prior_beats_pure_nn_on_the_simulated_arm():
+    # The simulated twin (gravity droop, tendon friction and stretch): 1000 training samples, a
+    # small network, 200 held-out measured poses as targets, each model's command sent back to
+    # the arm. The full-IK prior absorbs the CC part of the inverse; the network only has to learn
+    # the twin's departures from it.
+    from controllers.soft.arm import arm_params_from_config
+    from server.config import load_config
+    from server.experiments.soft import feasible, make_prior
+    from server.experiments.soft_dataset import build_plant, generate_dataset
+
+    cfg = load_config(environ={})
+    params = arm_params_from_config(cfg["soft"])
+    train = generate_dataset(cfg, samples=1000, seed=1)
+    test = generate_dataset(cfg, samples=200, seed=2)
+    plant = build_plant(cfg, 5)
+
+    def error_mm(model):
+        plant.reset()
+        y = plant(feasible(model(test.poses), params), np.random.default_rng(0))
+        return 1e3 * np.mean(np.linalg.norm(y[:, :3] - test.poses[:, :3], axis=1))
+
+    prior = make_prior("ik", params, cfg["soft_learning"]["prior"])
+    pure = train_network(train.poses, to_space(train.q, "uvl"), config())
+    hybrid = train_network(
+        train.poses, residual_targets(train.q, prior(train.poses), "uvl"), config()
+    )
+    pure_mm = error_mm(InverseModel(pure.net, None, "uvl"))
+    hybrid_mm = error_mm(InverseModel(hybrid.net, prior, "uvl"))
+    assert hybrid_mm < 0.7 * pure_mm
