@@ -338,6 +338,25 @@ def track(
     return TrackingRun(q, measured, errors, history)
 
 
+def clears_baffle(path: np.ndarray, obstacle: Mapping[str, float]) -> bool:
+    """Whether a tip path (n, 3), m, passes the baffle plane z = ``baffle_z`` only above its top.
+
+    The tip must also end on the far side. Each crossing is located between the two samples
+    that straddle the plane, by linear interpolation. (The tip only: the arm's body is not
+    checked.)
+    """
+    z0, top = obstacle["baffle_z"], obstacle["baffle_top_y"]
+    side = path[:, 2] >= z0
+    if side[0] or not side[-1]:
+        return False
+    for i in np.flatnonzero(side[1:] != side[:-1]):
+        a, b = path[i], path[i + 1]
+        y = a[1] + (z0 - a[2]) / (b[2] - a[2]) * (b[1] - a[1])
+        if y <= top:
+            return False
+    return True
+
+
 def summarise(target: Target, runs: Mapping[str, list[TrackingRun]]) -> dict[str, Any]:
     """Per-model statistics of one path, and hybrid vs pure NN (mm in names, m for DTW)."""
     out: dict[str, Any] = {"points": len(target.positions)}
@@ -360,6 +379,12 @@ def summarise(target: Target, runs: Mapping[str, list[TrackingRun]]) -> dict[str
             row["centroid_deviation_mm"] = 1e3 * mean_dev
             row["max_centroid_deviation_mm"] = 1e3 * max_dev
             row["dtw_m"] = metrics.mean_pairwise_dtw(paths)
+        if "obstacle" in target.extra:
+            row["baffle_cleared_pct"] = 100 * float(
+                np.mean(
+                    [clears_baffle(r.measured[:, :3], target.extra["obstacle"]) for r in trials]
+                )
+            )
         out[name] = row
     if "pure_nn" in runs and "hybrid" in runs:
         pure = np.concatenate([r.errors for r in runs["pure_nn"]])

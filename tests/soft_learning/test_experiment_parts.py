@@ -35,9 +35,7 @@ def _target(n=50):
     positions = np.column_stack([np.zeros(n), np.zeros(n), np.linspace(0.40, 0.45, n)])
     poses = np.column_stack([positions, np.zeros((n, 3))])
     plane = (np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
-    return Target(
-        "circle", positions, poses, np.zeros((n, 6)), np.zeros(n), np.ones(n, bool), plane
-    )
+    return Target("circle", positions, poses, np.full(n, 50.0), np.zeros(n), plane)
 
 
 def test_summary_reports_reduction_and_repeatability_in_mm():
@@ -63,3 +61,17 @@ def test_summary_reports_reduction_and_repeatability_in_mm():
     assert s["hybrid"]["centroid_deviation_mm"] == pytest.approx(1.0)
     assert s["hybrid"]["max_centroid_deviation_mm"] == pytest.approx(1.0)
     assert s["hybrid"]["dtw_m"] == pytest.approx(0.002 * np.sqrt(n))
+
+
+def test_baffle_clearance_of_tip_paths():
+    from server.experiments.soft import clears_baffle
+
+    ob = {"baffle_z": 0.40, "baffle_top_y": -0.08}
+    over = np.array([[0, -0.12, 0.39], [0, -0.05, 0.39], [0, -0.05, 0.41], [0, -0.15, 0.41]])
+    assert clears_baffle(over, ob)
+    through = np.array([[0, -0.12, 0.39], [0, -0.10, 0.41], [0, -0.15, 0.45]])
+    assert not clears_baffle(through, ob)
+    # a diagonal hop whose crossing point (interpolated at z = 0.40: y = −0.085) is below the top
+    grazing = np.array([[0, -0.10, 0.39], [0, -0.07, 0.41]])
+    assert not clears_baffle(grazing, ob)
+    assert not clears_baffle(over[:2], ob)  # never reaches the far side
