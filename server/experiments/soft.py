@@ -922,6 +922,17 @@ def format_report(result: Mapping[str, Any]) -> str:
                 f"{(f'{red:.1f} %' if red is not None else '-'):>9} "
                 f"{_format_p(p):>9}  {paper_cell:>19}"
             )
+        cleared = {
+            model: r["baffle_cleared_pct"]
+            for model, r in table.get("obstacle", {}).items()
+            if isinstance(r, Mapping) and "baffle_cleared_pct" in r
+        }
+        if cleared:
+            lines.append(
+                "obstacle: tip passed over the baffle in "
+                + ", ".join(f"{m} {v:.0f} %" for m, v in cleared.items())
+                + " of trials"
+            )
         if "average_reduction_pct" in table:
             lines.append(
                 f"average reduction (rectangle, triangle, circle): "
