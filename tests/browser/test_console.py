@@ -135,8 +135,11 @@ def test_dipole_and_fea_runs_of_one_path_compare(console, server):
 def test_estop_makes_both_rigs_safe_and_locks_controls_until_reset(console, server):
     page = console.page
     console.goto("overview")
-    page.click("#estop")
+    with page.expect_response(re.compile(r"/api/estop$")) as pressed:
+        page.click("#estop")
+    assert pressed.value.ok
     expect(page.locator("#estop-banner")).to_be_visible()
+    # (The banner may show a moment earlier, from a status poll during the stop itself.)
     health = server.api("GET", "/health")
     assert health["estop"]["latched"]
     assert all(r["estop_latched"] for r in health["rigs"].values())
