@@ -61,6 +61,7 @@ class Server:
         self.viser_port = viser_port
         self.proc = proc
         self.log = log
+        self.viewer_token = VIEWER if proc is not None else os.environ.get("SOFTMAG_BROWSER_VIEWER")
         self.client = httpx.Client(
             base_url=base, headers={"Authorization": f"Bearer {OPERATOR}"}, timeout=30
         )

@@ -56,7 +56,7 @@ def test_every_page_loads(console):
     for name, selector in PAGES.items():
         console.goto(name)
         expect(console.page.locator(selector)).to_be_visible()
-        time.sleep(0.4)  # a few live frames on the plots
+        time.sleep(1.5 if name == "view3d" else 0.4)  # live frames on the plots, viser's scene
         console.shot(name)
 
 
@@ -86,6 +86,15 @@ def test_drawn_path_runs_with_the_fea_model(console, server):
     row = page.locator(f"#runs-table tr[data-run='{run_id}']")
     expect(row).to_contain_text("fea")
     expect(row).to_contain_text("completed")
+    row.locator("button", has_text="Open").click()
+    expect(page.locator("#run-detail")).to_be_visible()
+    expect(page.locator("#run-rms")).to_contain_text("mm")
+    with page.expect_download() as dl:
+        page.click("#run-detail button:has-text('Export CSV')")
+    assert dl.value.suggested_filename == f"run-{run_id}.csv"
+    header = open(dl.value.path()).readline()
+    assert "t_s" in header
+    console.shot("run-detail")
 
 
 def test_measured_pressure_follows_the_set_point(console):
@@ -209,3 +218,23 @@ def test_a_long_job_shows_progress_and_can_be_cancelled(console):
     console.shot("jobs-running")
     row.locator("button", has_text="Cancel").click()
     expect(row).to_contain_text("cancelled", timeout=20_000)
+
+
+def test_a_viewer_sees_everything_commands_nothing_but_can_press_the_estop(browser, server):
+    if not server.viewer_token:
+        pytest.skip("no viewer token known for this server (SOFTMAG_BROWSER_VIEWER)")
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    errors = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        page.goto(f"{server.base}/?token={server.viewer_token}#/soft")
+        page.wait_for_function("document.getElementById('view').dataset.page === 'soft'")
+        expect(page.locator("#role")).to_have_text("viewer")
+        expect(page.locator("#p-apply")).to_be_disabled()
+        expect(page.locator("#soft-run")).to_be_disabled()
+        expect(page.locator("#estop")).to_be_enabled()
+        assert "token=" not in page.url  # the token left the address bar
+    finally:
+        context.close()
+    assert not errors
