@@ -238,3 +238,22 @@ def test_a_viewer_sees_everything_commands_nothing_but_can_press_the_estop(brows
     finally:
         context.close()
     assert not errors
+
+
+def test_uploaded_waypoints_beyond_the_reach_are_refused_with_the_servers_reason(console, tmp_path):
+    page = console.page
+    console.goto("magnetic")
+    # Inside the dish (the page's own check passes) but beyond the needle's reachable disc.
+    wp = tmp_path / "waypoints.csv"
+    wp.write_text("x_mm,y_mm,heading_deg\n-36,0,0\n0,0,0\n")
+    page.click("#mag-source button[data-value=upload]")
+    page.set_input_files("#mag-file", str(wp))
+    expect(page.locator("#mag-msg")).to_contain_text("2 waypoints loaded")
+    console.allow(r"status of 4\d\d")
+    with page.expect_response(re.compile(r"/api/magnetic/runs$")) as info:
+        page.click("#mag-run")
+    resp = info.value
+    assert 400 <= resp.status < 500
+    expect(page.locator("#mag-msg")).to_have_text(resp.json()["detail"])
+    expect(page.locator("#mag-run")).to_be_enabled()
+    page.click("#mag-source button[data-value=draw]")

@@ -18,6 +18,18 @@ function planeOf(runs) {
   return hasZ && !hasXY ? ["x", "z"] : ["x", "y"];
 }
 
+// Scalars as "key value", lists by their length, nested tables flattened one level.
+function paramsText(params) {
+  const parts = [];
+  for (const [k, v] of Object.entries(params || {})) {
+    if (Array.isArray(v)) parts.push(`${k}: ${v.length} items`);
+    else if (v && typeof v === "object") {
+      parts.push(`${k}: {${Object.entries(v).map(([a, b]) => `${a} ${typeof b === "number" ? +b.toPrecision(4) : b}`).join(", ")}}`);
+    } else parts.push(`${k}: ${typeof v === "number" ? +v.toPrecision(5) : v}`);
+  }
+  return parts.join(" · ") || "—";
+}
+
 function label(meta) {
   return `#${meta.id} ${meta.model || meta.kind}${meta.path ? ` · ${meta.path}` : ""}`;
 }
@@ -93,12 +105,11 @@ export function page(app) {
     const plot = new LinePlot(canvas, { xLabel: `${a} (mm)`, yLabel: `${b} (mm)`, equal: true });
     const series = [];
     items.forEach((r, i) => {
-      if (i === 0 || items.length === 1) {
-        series.push({ name: "target", color: "#9e9e9e", dash: [5, 4], x: r.target[a] || [], y: r.target[b] || [] });
-      }
       series.push({ name: items.length > 1 ? label(r.meta) : "measured", color: COLORS[i % COLORS.length],
         x: r.measured[a] || [], y: r.measured[b] || [] });
     });
+    // The (first run's) target on top, so it stays visible under dense measured tracks.
+    series.push({ name: "target", color: "#e0e0e0", dash: [6, 4], width: 2, x: items[0].target[a] || [], y: items[0].target[b] || [] });
     plot.setSeries(series);
     plots.push(plot);
   }
@@ -131,7 +142,8 @@ export function page(app) {
           h("dt", {}, "duration"), h("dd", {}, `${fmt(m.duration_s, 2)} s, ${m.n_samples} samples`),
           h("dt", {}, "RMS error"), h("dd", { id: "run-rms" }, `${fmt(rms(r.error_mm), 3)} mm`),
           h("dt", {}, "config / seed"), h("dd", {}, `${m.config_hash.slice(0, 12)} / ${m.seed ?? "—"}`),
-          h("dt", {}, "parameters"), h("dd", { style: "white-space:pre-wrap" }, JSON.stringify(m.params).slice(0, 400)),
+          h("dt", {}, "parameters"), h("dd", { style: "white-space:normal" }, paramsText(m.params)),
+          m.summary ? h("dt", {}, "summary") : null, m.summary ? h("dd", { style: "white-space:normal" }, paramsText(m.summary)) : null,
         ),
         h("div", { class: "grid cols-2", style: "margin-top:10px" },
           h("div", {}, h("h3", {}, `Trajectory (${plane.join("–")} plane)`), traj),
