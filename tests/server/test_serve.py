@@ -15,6 +15,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.cli import main
 from server.rigs.registry import RigConfigError, build_rigs
 from server.store import RunStore
 from tests.server.rig_double import VIEWER, auth, counting_factory, make_settings
@@ -62,7 +63,11 @@ def test_serve_generates_a_token_prints_a_login_url_and_stops_cleanly(tmp_path):
             timeout=10,
         )
         assert run.status_code == 201, run.text
-        time.sleep(0.5)
+        run_url = f"{base}/api/runs/{run.json()['run_id']}"
+        deadline = time.monotonic() + 20
+        while httpx.get(run_url, headers=auth(token), timeout=10).json()["n_samples"] == 0:
+            assert time.monotonic() < deadline, "the run recorded nothing"
+            time.sleep(0.1)
     finally:
         proc.terminate()
         rc = proc.wait(30)
@@ -75,16 +80,11 @@ def test_serve_generates_a_token_prints_a_login_url_and_stops_cleanly(tmp_path):
     store.close()
 
 
-def test_serve_refuses_a_bad_config(tmp_path):
+def test_serve_refuses_a_bad_config(tmp_path, capsys):
     cfg = tmp_path / "lab.toml"
     cfg.write_text("[server]\nport = 70000\n")
-    out = subprocess.run(
-        [sys.executable, "-m", "server.cli", "serve", "--config", str(cfg)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 2 and "port" in out.stderr
+    assert main(["serve", "--config", str(cfg)]) == 2
+    assert "port" in capsys.readouterr().err
 
 
 def test_hardware_mode_without_hardware_fails_clearly_never_falls_back(tmp_path):
@@ -147,28 +147,6 @@ def test_viser_scenes_are_created_once_and_follow_the_snapshots(tmp_path):
             atol=0.01,  # the twin moved a little between the two reads
         )
         assert scenes.updates > 5
-
-
-def test_singularity_job_runs_and_stores_its_result(tmp_path):
-    s = make_settings(tmp_path)
-    app = create_app(s, frontend_dir=None)
-    with TestClient(app) as c:
-        kinds = {k["name"] for k in c.get("/api/jobs/kinds", headers=auth()).json()}
-        assert kinds >= {"magnetic_experiment", "soft_experiment", "soft_dataset",
-                         "singularity_map"}  # fmt: skip
-        body = {"kind": "singularity_map",
-                "params": {"model": "dipole", "pitch_mm": 10, "heading_step_deg": 30}}  # fmt: skip
-        jid = c.post("/api/jobs", json=body, headers=auth()).json()["id"]
-        deadline = time.monotonic() + 30
-        while c.get(f"/api/jobs/{jid}", headers=auth()).json()["status"] == "running":
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-        res = c.get(f"/api/jobs/{jid}/result", headers=auth()).json()
-        assert res["status"] == "completed", res
-        assert res["result"]["headings_deg"] == [0.0, 30.0, 60.0, 90.0, 120.0, 150.0]
-        assert 0.0 <= res["result"]["singular_fraction"] <= 1.0
-        bad = {"kind": "singularity_map", "params": {"pitch_mm": 0.01}}
-        assert c.post("/api/jobs", json=bad, headers=auth()).status_code == 422
 
 
 def test_console_is_served_at_root_when_frontend_exists(tmp_path):
