@@ -233,10 +233,17 @@ class Console {
     this.pageName = key;
     const mod = await PAGES[key]();
     if (this.pageName !== key) return;
-    this.page = mod.page(this);
-    view.replaceChildren();
-    await this.page.mount(view);
-    if (this.pageName !== key) return;
+    // Each page mounts into its own box: one that is left while still mounting (its data was
+    // slow) only fills a detached box and is unmounted when done.
+    const page = mod.page(this);
+    const box = h("div", { class: "page" });
+    this.page = page;
+    view.replaceChildren(box);
+    await page.mount(box);
+    if (this.pageName !== key || this.page !== page) {
+      page.unmount?.();
+      return;
+    }
     this.interlock(view);
     view.dataset.page = key; // the page is ready (the browser tests wait for this)
     document.title = `softmag · ${key}`;

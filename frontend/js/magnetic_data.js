@@ -38,7 +38,7 @@ export async function magneticInfo() {
       centre = i;
     }
   });
-  radius += probe.pitch_mm / 2; // grid nodes stop within half a pitch of the rim
+  // (The farthest 1 mm grid node lies within a pitch of the rim: the dish radius to < 1 mm.)
   // Schematic coils: on the side their field at the centre points to, just outside the dish.
   const coils = probe.data.b_per_a_mt[centre].map(([bx, by]) => {
     const side = sideOf(bx, by);

@@ -258,15 +258,16 @@ export function page(app) {
   function mapValues(kind, out) {
     const k = Number(mapCoil.value);
     if (kind === "field") {
-      if (out.data.b_magnitude_mt) return [out.data.b_magnitude_mt, "|B| at the live currents (mT)", false];
-      return [out.data.b_per_a_mt.map((c) => Math.hypot(...c[k])), `|B| per ampere of coil ${info.coils[k].label} (mT/A)`, false];
+      if (out.data.b_magnitude_mt) return [out.data.b_magnitude_mt, "|B| (mT)", "|B| at the live currents (mT)"];
+      return [out.data.b_per_a_mt.map((c) => Math.hypot(...c[k])), "|B| (mT/A)", `|B| per ampere of coil ${info.coils[k].label} (mT/A)`];
     }
     if (kind === "gradient") {
       const g = out.data.gradient_t_per_a_m.map((c) => 1e3 * Math.hypot(...c[k]));
-      return [g, `|∇B| in plane per ampere of coil ${info.coils[k].label} (mT/(m·A))`, false];
+      return [g, "|∇B| (mT/(m·A))", `in-plane |∇B| per ampere of coil ${info.coils[k].label} (mT/(m·A))`];
     }
     const th = out.data.threshold;
-    return [out.data.log10_condition, `log10 cond(α) at ${out.data.heading_deg}° (singular > ${Math.log10(th).toFixed(1)}; ${(100 * out.data.singular_fraction).toFixed(1)} % singular)`, false];
+    return [out.data.log10_condition, "log10 cond(α)",
+      `log10 cond(α) at heading ${out.data.heading_deg}° (singular above ${Math.log10(th).toFixed(1)}; ${(100 * out.data.singular_fraction).toFixed(1)} % of the dish singular)`];
   }
 
   async function loadMap() {
@@ -290,11 +291,11 @@ export function page(app) {
     try {
       const out = await api.request("GET", `/magnetic/maps/${kind}`, { query: flatQuery(query) });
       if (token !== mapToken) return;
-      const [values, label] = mapValues(kind, out);
+      const [values, label, description] = mapValues(kind, out);
       dish.heatmap = new HeatMap(gridOf(out, values));
       dish.heatLabel = label;
       dish.request();
-      say(mapMsg, `${label} · ${out.model} model · grid ${out.pitch_mm} mm`, "ok");
+      say(mapMsg, `${description} · ${out.model} model · grid ${out.pitch_mm} mm`, "ok");
     } catch (err) {
       if (token === mapToken) say(mapMsg, err.detail || err.message);
     }
