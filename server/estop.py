@@ -39,15 +39,22 @@ class EStop:
                 self.since_unix_s = time.time()
                 self.reason = reason
                 self.source = source
-            for name, rig in self._rigs.items():
-                try:
-                    ended[name] = rig.estop(reason)
-                except Exception as exc:  # one rig failing must not keep the other live
-                    errors[name] = f"{type(exc).__name__}: {exc}"
+            # Every rig safe first (immediate), then the slower bookkeeping of each.
+            for phase in ("now", "settle"):
+                for name, rig in self._rigs.items():
+                    if name in errors:
+                        continue
                     try:
-                        rig.safe()
-                    except Exception as exc2:
-                        errors[name] += f"; safe state failed: {exc2!r}"
+                        if phase == "now":
+                            rig.estop_now(reason)
+                        else:
+                            ended[name] = rig.estop_settle(reason)
+                    except Exception as exc:  # one rig failing must not keep the other live
+                        errors[name] = f"{type(exc).__name__}: {exc}"
+                        try:
+                            rig.safe()
+                        except Exception as exc2:
+                            errors[name] += f"; safe state failed: {exc2!r}"
         self._events.emit(
             "error" if errors else "warning",
             "estop",

@@ -97,14 +97,22 @@ class Rig(abc.ABC):
     def estop(self, reason: str) -> int | None:
         """Safe state, latched: loops held (they keep sensing, never actuate), any run ended as
         "estop". Returns the id of the run it ended, if any."""
+        self.estop_now(reason)
+        return self.estop_settle(reason)
+
+    def estop_now(self, reason: str) -> None:
+        """First phase, immediate: latch, hold the loops, actuators safe."""
         self._latched = True
         self._estop_reason = reason
         for loop in self.loops.values():
             loop.hold()
         self.safe()
+
+    def estop_settle(self, reason: str) -> int | None:
+        """Second phase: end the run as "estop"; once any cycle that was mid-flight when the
+        hold came has ended (it may have commanded once more; its idle successors re-assert the
+        safe state every period), make the actuators safe again."""
         ended = self.close_run("estop", {"reason": reason})
-        # A cycle that was mid-flight when the hold came may have commanded once more: wait for
-        # it to end (its idle successor re-asserts the safe state every period) and repeat.
         for loop in self.loops.values():
             loop.wait_cycles(1, timeout=0.5)
         self.safe()

@@ -257,3 +257,17 @@ def test_openapi_is_complete(client):
               "/api/leases/{rig}"):  # fmt: skip
         assert p in paths, p
     assert "securitySchemes" in spec["components"]
+
+
+def test_estop_makes_every_rig_safe_before_any_slow_bookkeeping(client):
+    runtime = client.app.state.runtime
+    mag, soft = runtime.rigs["magnetic"], runtime.rigs["soft"]
+    order = []
+    mag.safe = lambda: order.append("magnetic.safe")
+    soft.safe = lambda: order.append("soft.safe")
+    mag.close_run = lambda *a, **k: order.append("magnetic.close") or None
+    soft.close_run = lambda *a, **k: order.append("soft.close") or None
+    runtime.estop.trigger("order test", "test")
+    # (idle cycles of held loops call safe() too, so only the order of first occurrences counts)
+    first_close = min(order.index("magnetic.close"), order.index("soft.close"))
+    assert order.index("magnetic.safe") < first_close and order.index("soft.safe") < first_close
