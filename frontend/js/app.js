@@ -90,8 +90,15 @@ class Console {
     this.online = up;
     const conn = document.getElementById("conn");
     const streamsUp = Object.values(this.streams).every((s) => s.connected);
-    conn.textContent = up ? (streamsUp ? "connected" : "connected · streams down") : "offline";
-    conn.className = `badge ${up ? (streamsUp ? "ok" : "warn") : "bad"}`;
+    // A rig stream that is open but silent for 2 s: the loop publishes nothing (stalled).
+    const now = performance.now();
+    const stale = ["magnetic", "soft"].filter((r) => {
+      const s = this.streams[r];
+      return s && s.connected && this.rigAvailable(r) && s.lastMessageAt && now - s.lastMessageAt > 2000;
+    });
+    const good = up && streamsUp && !stale.length;
+    conn.textContent = !up ? "offline" : !streamsUp ? "connected · streams down" : stale.length ? `stale: ${stale.join(", ")}` : "connected";
+    conn.className = `badge ${good ? "ok" : up ? "warn" : "bad"}`;
     conn.title = up ? "REST and live streams" : `server unreachable ${why}`;
     if (was !== up) this.interlock();
   }

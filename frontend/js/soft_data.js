@@ -48,6 +48,10 @@ export async function softInfo() {
     shapes: SHAPES,
     shapePoints,
     models: models.models,
+    initial: {
+      setpoints: (pressure.setpoint_kpa || []).map((v) => (v === null ? NaN : v)),
+      pressures: (pressure.measured_kpa || []).map((v) => (v === null ? NaN : v)),
+    },
   };
 }
 

@@ -375,7 +375,12 @@ export function page(app) {
       });
       source = segmented(
         [{ value: "draw", label: "Draw" }, ...info.path_names.map((p) => ({ value: p, label: p })), { value: "upload", label: "Upload" }],
-        "draw", () => { previewPath(); showSourceOptions(); });
+        "draw", () => {
+          previewPath();
+          showSourceOptions();
+          const p = info.paths[source.value()];
+          if (p) say(msg, `${source.value()}: ${p.waypoints} waypoints, ${p.duration_s.toFixed(1)} s at the configured speed`, "ok");
+        });
       source.el.id = "mag-source";
       const drawOpts = h("div", { class: "row" }, h("span", { class: "hint" }, "Press and drag on the dish."),
         h("button", { type: "button", onclick: () => { drawn = []; previewPath(); } }, "Clear"),

@@ -288,6 +288,7 @@ export function page(app) {
   function onState(m) {
     if (m.type !== "state") return;
     const s = readSoft(m.state);
+
     if (Number.isFinite(s.t_s)) {
       pPlot.push(s.t_s, [...info.segments.map((_, i) => s.pressures[i]), ...info.segments.map((_, i) => s.setpoints[i])]);
       if (Number.isFinite(s.error_mm)) errPlot.push(s.t_s, [s.error_mm]);
@@ -328,7 +329,9 @@ export function page(app) {
       msgC = h("div", { class: "msg", id: "soft-c-msg" });
       seqMsg = h("div", { class: "msg", id: "soft-seq" });
       const rowsP = info.segments.map((s, i) => {
-        const mid = ((s.pmin + s.pmax) / 2).toFixed(1);
+        // Start at the current set-point (or reading), else mid-range.
+        const now = [info.initial.setpoints[i], info.initial.pressures[i]].find(Number.isFinite);
+        const mid = (Number.isFinite(now) ? Math.min(s.pmax, Math.max(s.pmin, now)) : (s.pmin + s.pmax) / 2).toFixed(1);
         const slider = h("input", { type: "range", min: s.pmin, max: s.pmax, step: 0.1, value: mid, id: `p-slider-${i}`,
           "aria-label": `${s.name} pressure slider`, dataset: { cmd: "soft" } });
         const num = h("input", { type: "number", min: s.pmin, max: s.pmax, step: 0.1, value: mid, id: `p-num-${i}`,
