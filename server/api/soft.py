@@ -45,7 +45,7 @@ class Point(Strict):
 class TrajectoryIn(Strict):
     shape: Shape | None = Field(None, description="a paper shape, or None with points")
     points: list[Point] | None = Field(None, min_length=1, max_length=5000)
-    model: Literal["cc", "nn", "hybrid"] = "cc"
+    model: Literal["cc", "pure_nn", "hybrid"] = "cc"
 
     @model_validator(mode="after")
     def _one_source(self) -> TrajectoryIn:

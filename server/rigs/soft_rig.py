@@ -15,7 +15,7 @@ CC parameters q = (α1, θ1, L1, α2, θ2, L2) into motor positions
 length calibration (:func:`controllers.soft.bellows.pressure_for_length`).
 
 Models of a trajectory run: ``"cc"`` — the full CC inverse kinematics on each point's position;
-``"nn"`` / ``"hybrid"`` — the learned inverse models (pure network, CC prior + network) from
+``"pure_nn"`` / ``"hybrid"`` — the learned inverse models (pure network, CC prior + network) from
 their checkpoints (``<soft_checkpoint_dir>/<name>.pt``, written by ``softmag experiment soft``),
 fed each point's position with the orientation the CC solution has there.
 
@@ -50,7 +50,7 @@ from server.rigs.base import Rig, RigBusy
 from server.rigs.soft import SoftDevices
 from server.store import RunStore
 
-MODELS = ("cc", "nn", "hybrid")
+MODELS = ("cc", "pure_nn", "hybrid")
 COLUMNS = [
     "t_s",
     "point",
