@@ -43,6 +43,8 @@ export function page(app) {
   let running = null;
   let pollTimer;
   let cc = [];
+  const touched = [];
+  let liveSetpoints = [];
   let runTargets = null; // the running trajectory's target points (mm)
   let tipIn = [];
 
@@ -169,14 +171,16 @@ export function page(app) {
     say(msgP, "");
     let values;
     try {
-      values = info.segments.map((s, i) => readNumber(numbers[i], `${s.name} pressure (kPa)`, { min: s.pmin, max: s.pmax }));
+      // A chamber left idle (no set-point) and not touched here stays idle (null).
+      values = info.segments.map((s, i) => (!touched[i] && !Number.isFinite(liveSetpoints[i])
+        ? null : readNumber(numbers[i], `${s.name} pressure (kPa)`, { min: s.pmin, max: s.pmax })));
     } catch (err) {
       say(msgP, err.message);
       return;
     }
     try {
       await api.command("soft", "PUT", "/soft/pressures", { pressures_kpa: values });
-      say(msgP, `set-points ${values.map((v) => v.toFixed(1)).join(" / ")} kPa sent`, "ok");
+      say(msgP, `set-points ${values.map((v) => (v === null ? "idle" : v.toFixed(1))).join(" / ")} kPa sent`, "ok");
     } catch (err) {
       say(msgP, err.detail || err.message);
     }
@@ -288,6 +292,7 @@ export function page(app) {
   function onState(m) {
     if (m.type !== "state") return;
     const s = readSoft(m.state);
+    liveSetpoints = s.setpoints.map((v) => (v === null ? NaN : v));
 
     if (Number.isFinite(s.t_s)) {
       pPlot.push(s.t_s, [...info.segments.map((_, i) => s.pressures[i]), ...info.segments.map((_, i) => s.setpoints[i])]);
@@ -336,8 +341,8 @@ export function page(app) {
           "aria-label": `${s.name} pressure slider`, dataset: { cmd: "soft" } });
         const num = h("input", { type: "number", min: s.pmin, max: s.pmax, step: 0.1, value: mid, id: `p-num-${i}`,
           "aria-label": `${s.name} pressure (kPa)`, dataset: { cmd: "soft" } });
-        slider.addEventListener("input", () => { num.value = slider.value; num.classList.remove("invalid"); });
-        num.addEventListener("input", () => { if (Number.isFinite(Number(num.value))) slider.value = num.value; });
+        slider.addEventListener("input", () => { num.value = slider.value; num.classList.remove("invalid"); touched[i] = true; });
+        num.addEventListener("input", () => { touched[i] = true; if (Number.isFinite(Number(num.value))) slider.value = num.value; });
         sliders.push(slider);
         numbers.push(num);
         return h("div", { class: "slider-row" }, h("label", {}, `${s.name} (kPa abs)`), slider, num,
@@ -390,7 +395,7 @@ export function page(app) {
               h("dt", {}, "run"), live.run = h("dd", { id: "soft-runid" }, "none"))),
           h("section", { class: "panel" }, h("h3", {}, "Tendon commands"), tendonBox),
           h("section", { class: "panel stack" }, h("h3", {}, "Direct commands"),
-            h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "θ (deg)"), h("th", {}, "α (deg)"), h("th", {}, "L (mm)"))),
+            h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", { class: "nocase" }, "θ (deg)"), h("th", { class: "nocase" }, "α (deg)"), h("th", { class: "nocase" }, "L (mm)"))),
               h("tbody", {}, info.segments.map((s, i) => h("tr", {}, h("td", {}, s.name), h("td", {}, cc[i].theta), h("td", {}, cc[i].phi), h("td", {}, cc[i].length))))),
             h("div", { class: "row" }, h("button", { type: "button", dataset: { cmd: "soft" }, onclick: sendCc }, "Send CC parameters")),
             h("div", { class: "row" }, h("span", { class: "hint" }, "tip target (mm)"), ...tipIn,
