@@ -141,6 +141,22 @@ def test_dipole_and_fea_runs_of_one_path_compare(console, server):
     console.shot("comparison")
 
 
+def test_a_standard_path_run_stops_on_request(console, server):
+    page = console.page
+    console.goto("magnetic")
+    page.click("#mag-source button[data-value=P2]")
+    expect(page.locator("#mag-msg")).to_contain_text("P2:")
+    page.click("#mag-model button[data-value=dipole]")
+    page.click("#mag-run")
+    run_id = _run_id(page)
+    expect(page.locator("#mag-live-run")).to_contain_text(f"#{run_id}")
+    page.click("#mag-stop")
+    expect(page.locator("#mag-seq")).to_contain_text("stopped")
+    assert server.api("GET", f"/runs/{run_id}")["outcome"] == "stopped"
+    expect(page.locator("#mag-run")).to_be_enabled()
+    page.click("#mag-source button[data-value=draw]")
+
+
 def test_estop_makes_both_rigs_safe_and_locks_controls_until_reset(console, server):
     page = console.page
     console.goto("overview")
