@@ -217,6 +217,8 @@ class LoopThread:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._fault_listeners: list[Callable[[str, str], None]] = []
+        self._idle_errors = 0
+        self._last_idle_error: str | None = None
 
     # ---------------------------------------------------------------- control
     def start(self) -> None:
@@ -267,6 +269,12 @@ class LoopThread:
     def fault(self) -> str | None:
         return self._fault
 
+    @property
+    def idle_errors(self) -> tuple[int, str | None]:
+        """How often the idle (safe-state) cycle raised, and its last error."""
+        with self._lock:
+            return self._idle_errors, self._last_idle_error
+
     # ---------------------------------------------------------------- the thread
     def _run(self) -> None:
         clock = self._clock
@@ -297,7 +305,21 @@ class LoopThread:
                 if out is not None:
                     self.snapshots.set(out)
             except Exception as exc:
-                self._record_fault(exc)
+                if active:
+                    self._record_fault(exc)
+                else:
+                    # The safe-state cycle failed too (e.g. the device that faulted is gone):
+                    # keep the first fault, note this one, never spin or flood the listeners.
+                    with self._lock:
+                        self._idle_errors += 1
+                        self._last_idle_error = f"{type(exc).__name__}: {exc}"
+                    if self._on_fault is not None:
+                        try:
+                            self._on_fault(exc)
+                        except Exception:
+                            pass
+                if period is None:
+                    clock.sleep_until(start + self.nominal_period_s)
             end = clock.now()
             duration = end - start
             with self._lock:

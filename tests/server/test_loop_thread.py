@@ -160,3 +160,29 @@ def test_self_paced_overrun_is_a_late_input():
     loop = LoopThread("cam", cycle, clock, period_s=None, nominal_period_s=0.05)
     _run_until(loop, 30)
     assert loop.stats().overruns == 1
+
+
+def test_a_failing_idle_cycle_neither_spins_nor_floods_the_fault_listeners():
+    clock = VirtualClock()
+    faults, safe = [], []
+
+    def broken():
+        clock.advance(0.05)  # paced by a device that then dies
+        raise OSError("camera unplugged")
+
+    def idle():
+        raise OSError("camera unplugged")
+
+    loop = LoopThread(
+        "cam", broken, clock, period_s=None, nominal_period_s=0.05, on_fault=safe.append, idle=idle
+    )
+    loop.add_fault_listener(lambda n, m: faults.append(m))
+    loop.start()
+    assert loop.wait_cycles(20)
+    loop.stop()
+    assert faults == ["OSError: camera unplugged"]  # one fault, not one per idle cycle
+    assert len(safe) >= 20  # the safe state is re-asserted every cycle
+    n_idle, last = loop.idle_errors
+    assert n_idle >= 19 and "unplugged" in last
+    # idle cycles were paced at the nominal period on the rig clock (no busy spin)
+    assert clock.now() >= 0.05 * 20 - 1e-9

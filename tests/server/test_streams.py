@@ -227,3 +227,12 @@ def test_event_and_job_streams(tmp_path):
                     if job["id"] == jid:
                         statuses.append((job["status"], job["progress"]))
             assert statuses[-1] == ("completed", 1.0)
+
+
+def test_websocket_accepts_the_login_cookie(client):
+    client.cookies.set("softmag_token", VIEWER)
+    try:
+        with client.websocket_connect("/ws/magnetic") as ws:
+            assert ws.receive_json()["rig"] == "magnetic"
+    finally:
+        client.cookies.clear()
