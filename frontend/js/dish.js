@@ -242,6 +242,20 @@ export class DishView {
         ctx.setLineDash([]);
       }
     }
+    // the twin's true pose (simulation only): a thin grey outline under the localised needle
+    if (this.truth && Number.isFinite(this.truth.x)) {
+      const { x, y } = this.truth;
+      const a = ((this.truth.heading_deg || 0) * Math.PI) / 180;
+      const L = (g.needle_length_mm || g.dish_radius_mm * 0.45) / 2;
+      ctx.strokeStyle = "rgba(189,189,189,0.55)";
+      ctx.lineWidth = 1;
+      ctx.setLineDash([2, 2]);
+      ctx.beginPath();
+      ctx.moveTo(X(x - Math.cos(a) * L), Y(y - Math.sin(a) * L));
+      ctx.lineTo(X(x + Math.cos(a) * L), Y(y + Math.sin(a) * L));
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
     // the needle: a bar of its length along the heading, north end marked
     if (this.agent && Number.isFinite(this.agent.x)) {
       const { x, y } = this.agent;

@@ -122,5 +122,7 @@ export function readMagnetic(s) {
     fault: s.fault,
     saturated: s.saturated,
     energised: s.energised,
+    truth: pose(s.true), // the simulated twin's true pose (null on hardware)
+    timing_ms: s.timing_ms || null,
   };
 }

@@ -307,6 +307,7 @@ export function page(app) {
     if (s.pose) dish.agent = { ...s.pose, found: s.found !== false };
     else if (dish.agent) dish.agent = { ...dish.agent, found: false };
     dish.target = s.target;
+    dish.truth = s.truth;
     if (s.pose) dish.pushTrail(s.pose.x, s.pose.y);
     dish.request();
     if (s.currents_meas.length) lastCurrents = s.currents_meas;
@@ -323,6 +324,9 @@ export function page(app) {
     live.run.textContent = s.run_id
       ? `#${s.run_id} · ${s.path || ""}${Number.isFinite(s.progress) ? ` · ${(100 * s.progress).toFixed(0)} %` : ""}`
       : "none";
+    live.timing.textContent = s.timing_ms
+      ? ["localisation", "controller", "model", "other"].map((k) => fmt(s.timing_ms[k], 1)).join(" / ")
+      : "—";
     live.state.textContent = s.fault ? `FAULT: ${s.fault}` : s.found === false ? "needle not found" : "tracking";
     live.state.className = s.fault || s.found === false ? "bad-text" : "ok-text";
     live.cur.textContent = s.currents_meas.length ? s.currents_meas.map((v) => fmt(v, 2)).join(" / ") : "—";
@@ -435,6 +439,7 @@ export function page(app) {
               h("dt", {}, "error (mm)"), dd("err"),
               h("dt", {}, `currents (A)`), dd("cur"),
               h("dt", {}, "localisation"), dd("state"),
+              h("dt", { title: "localisation / controller / model / other, per cycle" }, "cycle (ms)"), dd("timing"),
               h("dt", {}, "model"), dd("model"),
               h("dt", {}, "run"), dd("run"))),
           h("section", { class: "panel stack" }, h("h2", {}, "Path run"),

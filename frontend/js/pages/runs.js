@@ -100,9 +100,20 @@ export function page(app) {
     }
   }
 
-  function trajectoryPlot(canvas, items, plane) {
+  // A plane switch for runs in 3D (the soft arm); null for planar runs.
+  function planeSwitch(items, plot, title) {
+    if (!items.some((r) => r.axes.includes("z"))) return null;
+    const seg = segmented(["xy", "xz", "yz"].map((v) => ({ value: v, label: `${v} plane` })), planeOf(items).join(""), (v) => {
+      fillTrajectory(plot, items, v.split(""));
+      title.textContent = `Trajectory (${v[0]}–${v[1]} plane)`;
+    });
+    return seg.el;
+  }
+
+  function fillTrajectory(plot, items, plane) {
     const [a, b] = plane;
-    const plot = new LinePlot(canvas, { xLabel: `${a} (mm)`, yLabel: `${b} (mm)`, equal: true });
+    plot.opts.xLabel = `${a} (mm)`;
+    plot.opts.yLabel = `${b} (mm)`;
     const series = [];
     items.forEach((r, i) => {
       series.push({ name: items.length > 1 ? label(r.meta) : "measured", color: COLORS[i % COLORS.length],
@@ -111,7 +122,13 @@ export function page(app) {
     // The (first run's) target on top, so it stays visible under dense measured tracks.
     series.push({ name: "target", color: "#e0e0e0", dash: [6, 4], width: 2, x: items[0].target[a] || [], y: items[0].target[b] || [] });
     plot.setSeries(series);
+  }
+
+  function trajectoryPlot(canvas, items, plane) {
+    const plot = new LinePlot(canvas, { equal: true });
+    fillTrajectory(plot, items, plane);
     plots.push(plot);
+    return plot;
   }
 
   async function openRun(id) {
@@ -129,6 +146,8 @@ export function page(app) {
     const traj = h("canvas", { class: "plot tall", id: "run-trajectory" });
     const err = h("canvas", { class: "plot tall", id: "run-error" });
     const plane = planeOf([r]);
+    const trajTitle = h("h3", {}, `Trajectory (${plane.join("–")} plane)`);
+    const switchBox = h("span");
     clear(detailBox).append(
       h("section", { class: "panel", id: "run-detail", dataset: { run: id } },
         h("div", { class: "row" }, h("h2", {}, `Run ${label(m)}`), h("span", { class: "spacer" }),
@@ -146,11 +165,13 @@ export function page(app) {
           m.summary ? h("dt", {}, "summary") : null, m.summary ? h("dd", { style: "white-space:normal" }, paramsText(m.summary)) : null,
         ),
         h("div", { class: "grid cols-2", style: "margin-top:10px" },
-          h("div", {}, h("h3", {}, `Trajectory (${plane.join("–")} plane)`), traj),
+          h("div", {}, h("div", { class: "row" }, trajTitle, switchBox), traj),
           h("div", {}, h("h3", {}, "Position error over time"), err)),
       ),
     );
-    trajectoryPlot(traj, [r], plane);
+    const tplot = trajectoryPlot(traj, [r], plane);
+    const sw = planeSwitch([r], tplot, trajTitle);
+    if (sw) switchBox.append(sw);
     const ep = new LinePlot(err, { xLabel: "time (s)", yLabel: "error (mm)", yMin0: true });
     ep.setSeries([{ name: "position error", color: COLORS[0], x: r.t, y: r.error_mm }]);
     plots.push(ep);
@@ -197,6 +218,8 @@ export function page(app) {
     const traj = h("canvas", { class: "plot tall", id: "cmp-trajectory" });
     const curves = h("canvas", { class: "plot tall", id: "cmp-error" });
     const boxes = h("canvas", { class: "plot tall", id: "cmp-box" });
+    const cmpTitle = h("h3", {}, `Overlaid trajectories (${plane.join("–")} plane)`);
+    const cmpSwitch = h("span");
     const rows = out.runs.map((row, i) =>
       h("tr", {},
         h("td", {}, h("span", { class: "legend-dot", style: `background:${COLORS[i % COLORS.length]}` }), label(row)),
@@ -226,12 +249,15 @@ export function page(app) {
             h("th", { class: "n" }, "reduction vs ref (%)"))),
           h("tbody", {}, rows)),
         h("div", { class: "grid cols-3", style: "margin-top:10px" },
-          h("div", {}, h("h3", {}, `Overlaid trajectories (${plane.join("–")} plane)`), traj),
+          h("div", {}, h("div", { class: "row" }, cmpTitle, cmpSwitch), traj),
           h("div", {}, h("h3", {}, "Aligned position error"), curves),
           h("div", {}, h("h3", {}, "Error distribution"), boxes)),
       ),
     );
-    trajectoryPlot(traj, ids.map((id) => byId.get(id)), plane);
+    const ordered = ids.map((id) => byId.get(id));
+    const cplot = trajectoryPlot(traj, ordered, plane);
+    const csw = planeSwitch(ordered, cplot, cmpTitle);
+    if (csw) cmpSwitch.append(csw);
     const cp = new LinePlot(curves, { xLabel: "time since start (s)", yLabel: "error (mm)", yMin0: true });
     cp.setSeries(out.runs.map((row, i) => ({ name: label(row), color: COLORS[i % COLORS.length],
       x: out.aligned.t_s, y: out.aligned.error_mm[String(row.id)] })));

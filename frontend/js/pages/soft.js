@@ -37,6 +37,7 @@ export function page(app) {
   let drawing = false;
   let trail = [];
   let tip = null;
+  let backbone = null;
   let target = null;
   let depth;
   let runBtn;
@@ -72,15 +73,23 @@ export function page(app) {
     if (trail.length > 1) {
       series.push({ name: "tip trail", color: COLORS[0], x: trail.map((p) => p[AXIS[a]]), y: trail.map((p) => p[AXIS[b]]) });
     }
+    if (backbone && backbone.length > 1) {
+      series.push({ name: "arm", color: "#b0bec5", width: 3, x: backbone.map((p) => p[AXIS[a]]), y: backbone.map((p) => p[AXIS[b]]) });
+    }
     if (target) series.push({ name: "target", color: "#81c784", points: 5, x: [target[AXIS[a]]], y: [target[AXIS[b]]] });
     if (tip) series.push({ name: "tip", color: "#eceff1", points: 4, x: [tip[AXIS[a]]], y: [tip[AXIS[b]]] });
     planePlot.opts.xLabel = `${a} (mm)`;
     planePlot.opts.yLabel = `${b} (mm)`;
     if (ra && rb) {
-      const pa = (ra[1] - ra[0]) * 0.08;
-      const pb = (rb[1] - rb[0]) * 0.08;
-      planePlot.opts.xRange = [ra[0] - pa, ra[1] + pa];
-      planePlot.opts.yRange = [rb[0] - pb, rb[1] + pb];
+      // The view holds the targets' extent and wherever the arm is now.
+      const live = [...(backbone || []), ...(tip ? [tip] : [])];
+      const span = (r, k) => [Math.min(r[0], ...live.map((p) => p[k])), Math.max(r[1], ...live.map((p) => p[k]))];
+      const [xa, xb] = span(ra, AXIS[a]);
+      const [ya, yb] = span(rb, AXIS[b]);
+      const pa = (xb - xa) * 0.08;
+      const pb = (yb - ya) * 0.08;
+      planePlot.opts.xRange = [xa - pa, xb + pa];
+      planePlot.opts.yRange = [ya - pb, yb + pb];
     }
     depth.previousElementSibling.textContent = `${c} (mm)`;
     planePlot.setSeries(series);
@@ -270,7 +279,7 @@ export function page(app) {
     app.setOff(runBtn, false);
   }
 
-  function renderTendons(t) {
+  function renderTendons(t, cc) {
     if (!t) return;
     const rows = [];
     const add = (name, vals, unit) => {
@@ -285,7 +294,13 @@ export function page(app) {
         add(k.replace(/_(mm|deg|kpa|steps|counts)$/, "").toUpperCase(), v, unit);
       }
     }
-    clear(tendonBox).append(h("table", { id: "tendon-table" }, h("tbody", {}, rows)));
+    const ccRows = (cc || []).map((c, i) => h("tr", {}, h("td", {}, `C${i + 1}`),
+      h("td", { class: "n" }, `θ ${fmt(c.theta_deg, 1)}°`), h("td", { class: "n" }, `α ${fmt(c.alpha_deg, 1)}°`),
+      h("td", { class: "n" }, `L ${fmt(c.length_mm, 1)} mm`)));
+    clear(tendonBox).append(
+      h("table", { id: "tendon-table" }, h("tbody", {}, rows)),
+      h("h3", { style: "margin-top:10px" }, "Commanded CC parameters"),
+      ccRows.length ? h("table", { id: "cc-table" }, h("tbody", {}, ccRows)) : h("p", { class: "hint" }, "none commanded"));
   }
 
   let lastTendon = 0;
@@ -304,6 +319,7 @@ export function page(app) {
     });
     tip = s.tip;
     target = s.target;
+    if (Array.isArray(s.backbone)) backbone = s.backbone;
     live.tip.textContent = tip ? tip.map((v) => fmt(v, 1)).join(", ") : "—";
     live.err.textContent = fmt(s.error_mm, 2);
     live.run.textContent = s.run_id ? `#${s.run_id}` : "none";
@@ -315,7 +331,7 @@ export function page(app) {
     const now = performance.now();
     if (now - lastTendon > 250) {
       lastTendon = now;
-      renderTendons(s.tendons);
+      renderTendons(s.tendons, s.cc);
       redrawPlane();
     }
   }
