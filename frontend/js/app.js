@@ -215,6 +215,11 @@ class Console {
       if (msg.events.length) events.params.after_id = msg.events[msg.events.length - 1].id;
       for (const fn of this.eventListeners) fn(msg.events);
       if (msg.events.some((e) => /e-stop|estop/i.test(e.message || ""))) this.pollHealth();
+      // Errors that happen while the console is open are shown on whatever page is up.
+      if (this.eventsLive) {
+        for (const e of msg.events) if (e.level === "error") toast(`[${e.source}] ${e.message}`);
+      }
+      this.eventsLive = true;
     });
     const jobs = new Stream("/ws/jobs");
     jobs.on((msg) => {
