@@ -190,10 +190,11 @@ export function page(app) {
       say(msg, err.detail || err.message);
       return;
     }
-    // The server compares runs whose samples carry x_m/target_x_m (or error_m); the magnetic rig
-    // records measured_x_m, which it does not read yet, so those are compared here (same rules).
+    // The server compares runs whose samples carry a position and its target (x_m or
+    // measured_x_m with target_x_m) or an error_m column; anything else is compared here with
+    // the same definitions, and the page says so.
     const readable = items.every((r) => r.columns.includes("error_m")
-      || (r.columns.includes("x_m") && r.columns.includes("target_x_m")));
+      || ((r.columns.includes("x_m") || r.columns.includes("measured_x_m")) && r.columns.includes("target_x_m")));
     try {
       if (!readable) {
         const e = new Error("the runs' samples have no x_m / target_x_m columns");
@@ -211,7 +212,7 @@ export function page(app) {
       // The server could not compare these runs (its message says why); the same statistics
       // are computed here from the samples, and the page says so.
       out = compareLocal(items);
-      note = `Statistics computed in the browser from the samples (the server's comparison cannot read these runs: ${err.detail}).`;
+      note = `Statistics computed in the browser from the samples (the server cannot compare these runs: ${err.detail}).`;
     }
     const byId = new Map(items.map((r) => [r.meta.id, r]));
     const plane = planeOf(items);
