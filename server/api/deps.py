@@ -4,7 +4,9 @@ Each is an ``Annotated`` alias, so a route states what it needs in its signature
 
     def set_pressures(body: PressuresIn, rig: SoftRigDep, lease: SoftLeaseDep) -> ...
 
-``SoftLeaseDep`` implies an operator token; ``ViewerDep`` accepts either token.
+``SoftLeaseDep`` implies an operator token; ``ViewerDep`` accepts either token. The dependencies
+are coroutines because they never block (FastAPI would otherwise run each in the thread pool, a
+thread hand-off per dependency per request).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ _cookie = APIKeyCookie(name=COOKIE, auto_error=False)
 _query = APIKeyQuery(name="token", auto_error=False)
 
 
-def get_runtime(request: Request) -> Runtime:
+async def get_runtime(request: Request) -> Runtime:
     runtime = getattr(request.app.state, "runtime", None)
     if runtime is None:
         raise HTTPException(503, "the server is starting or stopping")
@@ -50,7 +52,7 @@ def _principal(request: Request, runtime: Runtime, need: str) -> Principal:
     return authenticate(runtime.tokens, token, need)
 
 
-def require_viewer(
+async def require_viewer(
     request: Request,
     runtime: RuntimeDep,
     _b: Annotated[object, Depends(_bearer)] = None,
@@ -61,7 +63,7 @@ def require_viewer(
     return _principal(request, runtime, VIEWER)
 
 
-def require_operator(
+async def require_operator(
     request: Request,
     runtime: RuntimeDep,
     _b: Annotated[object, Depends(_bearer)] = None,
@@ -85,11 +87,11 @@ def _rig(runtime: Runtime, name: str) -> Rig:
     return rig
 
 
-def get_magnetic(runtime: RuntimeDep) -> Rig:
+async def get_magnetic(runtime: RuntimeDep) -> Rig:
     return _rig(runtime, "magnetic")
 
 
-def get_soft(runtime: RuntimeDep) -> Rig:
+async def get_soft(runtime: RuntimeDep) -> Rig:
     return _rig(runtime, "soft")
 
 
@@ -101,7 +103,7 @@ def _lease(runtime: Runtime, rig: str, lease_id: str | None) -> Lease:
     return runtime.leases.check(rig, lease_id)
 
 
-def magnetic_lease(
+async def magnetic_lease(
     runtime: RuntimeDep,
     _op: OperatorDep,
     x_softmag_lease: Annotated[
@@ -111,7 +113,7 @@ def magnetic_lease(
     return _lease(runtime, "magnetic", x_softmag_lease)
 
 
-def soft_lease(
+async def soft_lease(
     runtime: RuntimeDep,
     _op: OperatorDep,
     x_softmag_lease: Annotated[

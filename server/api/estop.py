@@ -26,5 +26,5 @@ def reset(runtime: RuntimeDep, who: OperatorDep) -> dict[str, Any]:
 
 
 @router.get("", response_model=EStopOut, summary="E-stop state")
-def state(runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
+async def state(runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
     return runtime.estop.status()

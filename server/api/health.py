@@ -45,7 +45,7 @@ class EventsOut(BaseModel):
 
 
 @router.get("/health", response_model=HealthOut, summary="Station status")
-def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
+async def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
     rigs = {name: rig.status() for name, rig in runtime.rigs.items()}
     faulted = any(r["faults"] for r in rigs.values()) or any(
         loop["state"] == "fault" for r in rigs.values() for loop in r["loops"].values()
@@ -72,7 +72,7 @@ def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
 
 
 @router.get("/events", response_model=EventsOut, summary="Event log since an id")
-def events(
+async def events(
     runtime: RuntimeDep,
     _who: ViewerDep,
     after_id: Annotated[int, Query(ge=0, description="return events with a larger id")] = 0,

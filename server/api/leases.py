@@ -67,5 +67,5 @@ def release(
 
 
 @router.get("", summary="Who holds each rig")
-def status(runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
+async def status(runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
     return runtime.leases.status()

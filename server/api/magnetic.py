@@ -75,13 +75,13 @@ class MapOut(BaseModel):
 
 
 @router.get("/state", summary="Live state (latest loop snapshot)")
-def state(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
+async def state(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
     version, snap = rig.state.get()
     return json_safe({"seq": version, "state": snap, "status": rig.status()})
 
 
 @router.get("/models", response_model=ModelsOut, summary="Field models offered, and the active")
-def models(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
+async def models(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
     return {"models": rig.model_names(), "active": rig.model_name}
 
 

@@ -81,13 +81,13 @@ def _out(cmd: dict[str, Any]) -> dict[str, Any]:
 
 
 @router.get("/state", summary="Live state (latest loop snapshot)")
-def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+async def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
     version, snap = rig.state.get()
     return json_safe({"seq": version, "state": snap, "status": rig.status()})
 
 
 @router.get("/models", response_model=ModelsOut, summary="Inverse models available")
-def models(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+async def models(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
     return {"models": rig.model_names()}
 
 
@@ -169,6 +169,6 @@ def stop(rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
 
 
 @router.get("/trajectory", summary="The current trajectory's target points (mm)")
-def trajectory(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+async def trajectory(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
     t = rig.plan_targets
     return {"points_mm": None if t is None else (np.asarray(t) * 1e3).round(3).tolist()}
