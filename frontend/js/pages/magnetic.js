@@ -7,7 +7,7 @@ import { DishView } from "../dish.js";
 import { HeatMap } from "../heatmap.js";
 import { gridOf, magneticInfo, readMagnetic, unwrapDeg } from "../magnetic_data.js";
 import { COLORS, TimePlot } from "../plot.js";
-import { clear, fmt, h, readNumber, say, segmented } from "../ui.js";
+import { fmt, h, readNumber, say, segmented } from "../ui.js";
 import { viserFrame } from "../viser.js";
 
 const MAX_POINTS = 200;
