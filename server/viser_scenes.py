@@ -8,8 +8,9 @@ One viser server, two subtrees side by side (world up is +y):
 - ``/soft`` — the arm in its base frame (z along the unbent arm, gravity along −y): the backbone
   polyline (the twin's full shape; on hardware the base-to-tip chord), the tip frame from the
   measured pose, the current target point and the trajectory's target path;
-- ``/magnetic`` — the dish, the four coils (as built in the config), the localised needle with its
-  south-pole marker, the target, and the active model's field at the commanded currents over the
+- ``/magnetic`` — the dish, the four coils (as configured), the localised needle with its
+  south-pole marker, the target and the path being run, and the active model's field at the
+  commanded currents over the
   dish: arrows (direction, length ∝ |B|) and a heat map of |B|. Drawn ``magnetic_scale`` times
   life size so the 85 mm dish is visible next to the 0.8 m arm.
 
@@ -165,6 +166,14 @@ class ViserScenes:
         self.mag_target = sc.add_frame(
             "/magnetic/target", axes_length=0.008, axes_radius=0.0005, visible=False
         )
+        self.mag_path = sc.add_line_segments(
+            "/magnetic/target_path",
+            points=np.zeros((1, 2, 3)),
+            colors=(240, 140, 40),
+            thickness=0.0006,
+            visible=False,
+        )
+        self._mag_path_key: int | None = None
         self.field_points = disc_grid(radius, FIELD_PITCH_M)
         n = len(self.field_points)
         base = np.column_stack([self.field_points, np.zeros(n)])
@@ -252,6 +261,17 @@ class ViserScenes:
         if t is not None:
             self.mag_target.position = (t["x_mm"] * 1e-3, t["y_mm"] * 1e-3, 0.0)
             self.mag_target.wxyz = _quat_z(np.radians(t["heading_deg"]))
+        path = rig.loop.path
+        key = None if path is None else id(path)
+        if key != self._mag_path_key:
+            self._mag_path_key = key
+            if path is not None:
+                xy = path.sample(np.linspace(0.0, path.duration, 400))[:, :2]
+                p3 = np.column_stack([xy, np.full(len(xy), 0.0002)])
+                self.mag_path.points = np.stack([p3[:-1], p3[1:]], axis=1)
+                self.mag_path.visible = True
+            else:
+                self.mag_path.visible = False
         if self._updates % FIELD_EVERY == 1 or FIELD_EVERY == 1:
             model = rig.models.get(snap.get("model") or rig.model_name)
             currents = np.asarray(snap.get("currents_cmd_a") or [], float)

@@ -147,6 +147,17 @@ def test_viser_scenes_are_created_once_and_follow_the_snapshots(tmp_path):
             atol=0.01,  # the twin moved a little between the two reads
         )
         assert scenes.updates > 5
+        # a path run draws its target path once (from the path itself, not the snapshots)
+        mag = app.state.runtime.rigs["magnetic"]
+        path = mag.build_path("P4", None, None)
+        mag.start_path_run(path, "fea", {})
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not scenes.mag_path.visible:
+            time.sleep(0.05)
+        assert scenes.mag_path.visible
+        drawn = np.asarray(scenes.mag_path.points)
+        np.testing.assert_allclose(drawn[0, 0, :2], path.sample(0.0)[:2], atol=1e-9)
+        mag.stop_run()
 
 
 def test_console_is_served_at_root_when_frontend_exists(tmp_path):
