@@ -7,6 +7,10 @@ one console. Every console error and uncaught page error is collected; each test
 caused none. Screenshots go to ``artifacts/screenshots/``.
 
 Without ``/usr/bin/chromium`` the tests are skipped, except under ``CI=true`` where they fail.
+
+While working on the pages, ``SOFTMAG_BROWSER_URL=http://127.0.0.1:8000`` (with
+``SOFTMAG_BROWSER_TOKEN`` = its operator token, ``SOFTMAG_BROWSER_VIEWER`` = its viewer token) runs
+the suite against a console that is already running instead of starting one.
 """
 
 from __future__ import annotations
