@@ -150,6 +150,19 @@ def create_app(
     app.include_router(ws_router)
 
     @app.middleware("http")
+    async def body_limit(request: Request, call_next: Any) -> Any:
+        length = request.headers.get("content-length")
+        if length is not None:
+            if not length.isdigit():
+                return JSONResponse(status_code=400, content={"detail": "bad Content-Length"})
+            if int(length) > settings.max_body_bytes:
+                return JSONResponse(
+                    status_code=413,
+                    content={"detail": f"request body over {settings.max_body_bytes} bytes"},
+                )
+        return await call_next(request)
+
+    @app.middleware("http")
     async def login_cookie(request: Request, call_next: Any) -> Any:
         response = await call_next(request)
         token = request.query_params.get("token")

@@ -71,6 +71,7 @@ class Settings(BaseModel):
     job_workers: int = Field(ge=1, le=8)
     gil_switch_interval_s: float = Field(gt=0, le=0.1)
     max_path_points: int = Field(ge=2)
+    max_body_bytes: int = Field(ge=1000)
     rigs: RigModes
     estop: EStopSettings
     # The whole merged tree, for the rigs' own sections, and its hash (stored with every run).

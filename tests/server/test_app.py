@@ -271,3 +271,13 @@ def test_estop_makes_every_rig_safe_before_any_slow_bookkeeping(client):
     # (idle cycles of held loops call safe() too, so only the order of first occurrences counts)
     first_close = min(order.index("magnetic.close"), order.index("soft.close"))
     assert order.index("magnetic.safe") < first_close and order.index("soft.safe") < first_close
+
+
+def test_oversized_body_is_refused_before_parsing(client):
+    big = b'{"run_ids": [' + b"1," * 1_500_000 + b"1]}"
+    r = client.post(
+        "/api/runs/compare",
+        content=big,
+        headers={**auth(), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 413 and "bytes" in r.json()["detail"]
