@@ -352,6 +352,7 @@ class SoftRig(Rig):
                 "point_period_s": plan.point_period_s,
                 "settle_s": plan.settle_s,
                 "targets_m": plan.targets.tolist(),
+                "pressure_pid": dict(self.config["soft_control"]["pressure"]["pid"]),
             },
             columns=COLUMNS,
         )
