@@ -8,6 +8,7 @@ their own rigs.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,6 +60,18 @@ class Runtime:
         self.store.close()
 
 
+def apply_process_nice(settings: Settings) -> str | None:
+    """Set the calling thread's niceness to ``process_nice`` (threads started afterwards inherit
+    it; call it first thing in an entry point). Returns why it failed, or None."""
+    if settings.process_nice == 0:
+        return None
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, settings.process_nice)
+    except OSError as exc:
+        return f"process_nice {settings.process_nice} not applied: {exc}"
+    return None
+
+
 def build_runtime(settings: Settings, rig_factory: RigFactory) -> Runtime:
     """Open the store, build and start the rigs, and wire safety, access and jobs around them."""
     sys.setswitchinterval(settings.gil_switch_interval_s)
@@ -85,6 +98,9 @@ def build_runtime(settings: Settings, rig_factory: RigFactory) -> Runtime:
         leases=leases,
         jobs=JobManager(store, events, settings.job_workers),
     )
+    for rig in rigs.values():
+        for loop in rig.loops.values():
+            loop.nice = settings.loop_nice
     started: list[Rig] = []
     try:
         for rig in rigs.values():

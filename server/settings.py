@@ -70,6 +70,8 @@ class Settings(BaseModel):
     store_flush_interval_s: float = Field(gt=0, le=0.2)
     job_workers: int = Field(ge=1, le=8)
     gil_switch_interval_s: float = Field(gt=0, le=0.1)
+    loop_nice: int = Field(ge=-20, le=19)
+    process_nice: int = Field(ge=-20, le=19)
     max_path_points: int = Field(ge=2)
     max_body_bytes: int = Field(ge=1000)
     rigs: RigModes

@@ -32,6 +32,8 @@ class LoopStatsOut(BaseModel):
     window: int
     state: str
     fault: str | None
+    nice: int | None
+    nice_error: str | None
 
 
 class RunRef(BaseModel):

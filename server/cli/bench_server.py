@@ -110,6 +110,8 @@ async def _load(
 
 
 def _load_process(base, rigs, clients, rate, rps, seconds, out) -> None:
+    # The clients are an ordinary program: back to the default niceness the server left.
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
     try:
         out.put(asyncio.run(_load(base, rigs, clients, rate, rps, seconds)))
     except Exception as exc:
@@ -172,6 +174,9 @@ def run(args: argparse.Namespace) -> int:
         )
     except ConfigError as exc:
         raise CommandError(str(exc)) from exc
+    from server.runtime import apply_process_nice
+
+    nice_problem = apply_process_nice(settings)
     app = create_app(settings)
     config = uvicorn.Config(
         app, host="127.0.0.1", port=0, log_level="error", ws="websockets-sansio"
@@ -231,6 +236,9 @@ def run(args: argparse.Namespace) -> int:
         "rigs": sorted(wanted),
         "load_average_before": os.getloadavg(),
         "gil_switch_interval_s": settings.gil_switch_interval_s,
+        "loop_nice": settings.loop_nice,
+        "process_nice": settings.process_nice,
+        "nice_problem": nice_problem,
         "no_load": idle,
         "load": loaded,
         "load_generator": load,
@@ -241,7 +249,9 @@ def run(args: argparse.Namespace) -> int:
     lines = [
         f"softmag bench server: rigs {', '.join(sorted(wanted))}; {args.seconds:g} s per phase, "
         f"load = {args.clients} websocket clients at {args.rate_hz:g} Hz + {args.rest_rps:g} "
-        f"REST req/s (separate process); load average before: {load_avg}",
+        f"REST req/s (separate process); load average before: {load_avg}; niceness: loops "
+        f"{settings.loop_nice}, server {settings.process_nice}"
+        + (f" ({nice_problem})" if nice_problem else ""),
         f"{'loop':18s} {'nominal':>8s} {'rate 0':>8s} {'p50 0':>8s} {'p99 0':>8s} "
         f"{'rate L':>8s} {'p50 L':>8s} {'p99 L':>8s} {'Δp99':>7s} goal",
     ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from server.cli import CommandError
 from server.config import ConfigError
@@ -38,6 +39,11 @@ def run(args: argparse.Namespace) -> int:
         err = exc.errors()[0]
         where = ".".join(str(p) for p in err.get("loc", ()))
         raise CommandError(f"[server] {where}: {err.get('msg')}") from exc
+    from server.runtime import apply_process_nice
+
+    problem = apply_process_nice(settings)
+    if problem is not None:
+        print(f"softmag: {problem}", file=sys.stderr)
     app = create_app(settings)
     config = uvicorn.Config(
         app,

@@ -18,6 +18,7 @@ While :meth:`LoopThread.hold` is in effect (e-stop), ``idle`` runs instead of ``
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import traceback
@@ -129,6 +130,8 @@ class LoopStats:
         "running", "held" (e-stop), "fault" or "stopped".
     fault : str or None
         The last fault's message.
+    nice, nice_error : int or None, str or None
+        The thread's scheduling niceness asked for, and why it could not be set.
     """
 
     name: str
@@ -145,6 +148,8 @@ class LoopStats:
     window: int
     state: str
     fault: str | None
+    nice: int | None = None
+    nice_error: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -173,6 +178,10 @@ class LoopThread:
         just waits a period.
     window : int
         Cycles kept for the statistics.
+    nice : int, optional
+        Scheduling niceness of this thread (Linux, −20…19; negative needs CAP_SYS_NICE). A loop
+        thread woken on time should get a core before request handlers and other processes do;
+        if the system refuses, the loop runs at the default and :attr:`nice_error` says why.
     """
 
     def __init__(
@@ -186,6 +195,7 @@ class LoopThread:
         on_fault: Callable[[BaseException], None] | None = None,
         idle: Callable[[], Any] | None = None,
         window: int = 2000,
+        nice: int | None = None,
     ) -> None:
         if period_s is not None and not (np.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s must be a finite positive number or None, got {period_s}")
@@ -219,6 +229,10 @@ class LoopThread:
         self._fault_listeners: list[Callable[[str, str], None]] = []
         self._idle_errors = 0
         self._last_idle_error: str | None = None
+        if nice is not None and not -20 <= int(nice) <= 19:
+            raise ValueError(f"nice must be in [-20, 19], got {nice}")
+        self.nice = None if nice is None else int(nice)
+        self.nice_error: str | None = None
 
     # ---------------------------------------------------------------- control
     def start(self) -> None:
@@ -276,7 +290,16 @@ class LoopThread:
             return self._idle_errors, self._last_idle_error
 
     # ---------------------------------------------------------------- the thread
+    def _apply_nice(self) -> None:
+        if self.nice is None:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+        except (OSError, AttributeError) as exc:
+            self.nice_error = f"{type(exc).__name__}: {exc}"
+
     def _run(self) -> None:
+        self._apply_nice()
         clock = self._clock
         period = self.period_s
         next_t = clock.now()
@@ -402,6 +425,8 @@ class LoopThread:
             window=int(starts.size),
             state=state,
             fault=fault,
+            nice=self.nice,
+            nice_error=self.nice_error,
         )
 
     def reset_stats(self) -> None:

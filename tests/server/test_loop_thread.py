@@ -186,3 +186,20 @@ def test_a_failing_idle_cycle_neither_spins_nor_floods_the_fault_listeners():
     assert n_idle >= 19 and "unplugged" in last
     # idle cycles were paced at the nominal period on the rig clock (no busy spin)
     assert clock.now() >= 0.05 * 20 - 1e-9
+
+
+def test_loop_thread_takes_its_niceness():
+    import os
+
+    seen = []
+    loop = LoopThread(
+        "n",
+        lambda: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())),
+        VirtualClock(),
+        period_s=0.01,
+        nice=5,  # raising niceness needs no privilege
+    )
+    _run_until(loop, 3)
+    assert loop.nice_error is None and seen[0] == 5
+    with pytest.raises(ValueError, match="nice"):
+        LoopThread("n", lambda: None, VirtualClock(), period_s=0.01, nice=40)
