@@ -272,3 +272,9 @@ def singularity(
             "singular_fraction": smap.fraction,
         },
     }
+
+
+@router.post("/faults/clear", summary="Resume a loop stopped by a fault (after fixing the cause)")
+def clear_faults(rig: MagneticRigDep, _lease: MagneticLeaseDep) -> dict[str, Any]:
+    rig.clear_faults()
+    return {"loops": {name: loop.stats().state for name, loop in rig.loops.items()}}

@@ -172,3 +172,9 @@ def stop(rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
 async def trajectory(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
     t = rig.plan_targets
     return {"points_mm": None if t is None else (np.asarray(t) * 1e3).round(3).tolist()}
+
+
+@router.post("/faults/clear", summary="Resume loops stopped by a fault (after fixing the cause)")
+def clear_faults(rig: SoftRigDep, _lease: SoftLeaseDep) -> dict[str, Any]:
+    rig.clear_faults()
+    return {"loops": {name: loop.stats().state for name, loop in rig.loops.items()}}

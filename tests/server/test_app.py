@@ -12,6 +12,7 @@ from pydantic import BaseModel
 
 from server.app import create_app
 from server.auth import LeaseError, Leases, Tokens
+from server.rigs.base import RigBusy
 from tests.server.rig_double import VIEWER, auth, counting_factory, make_settings
 
 
@@ -204,6 +205,14 @@ def test_loop_exception_makes_the_rig_safe_and_stores_the_run_as_fault(tmp_path)
         assert "sensor bus timeout" in health["rigs"]["magnetic"]["faults"][0]["message"]
         events = c.get("/api/events", headers=h).json()["events"]
         assert any("sensor bus timeout" in e["message"] for e in events)
+        # commands are refused until the fault is cleared, then the loop cycles again
+        lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+        assert c.post("/api/magnetic/faults/clear", headers=auth(VIEWER, lease)).status_code == 403
+        with pytest.raises(RigBusy, match="fault"):
+            rig.require_ready()
+        r = c.post("/api/magnetic/faults/clear", headers=auth(lease=lease))
+        assert r.status_code == 200 and r.json()["loops"]["magnetic.main"] == "running"
+        assert _wait(lambda: rig.energised)
 
 
 @pytest.mark.parametrize(
