@@ -51,6 +51,11 @@ class ControllerParams:
     voxels : int
         Voxels along the needle for α (eq. 18).
     limits : CurrentLimits
+    damping : float
+        Tikhonov damping of the current solve relative to the largest singular value of the
+        row-scaled α (0: the exact inverse of eq. 10).
+    force_scale : float
+        N, the force that weighs as much as |B_des| in the scaled solve.
     """
 
     gains: PIDGains
@@ -59,12 +64,16 @@ class ControllerParams:
     length: float
     voxels: int
     limits: CurrentLimits
+    damping: float = 0.0
+    force_scale: float = 1e-3
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.field_magnitude) and self.field_magnitude > 0):
             raise ValueError(f"field_magnitude must be > 0 T, got {self.field_magnitude}")
         if not (self.moment > 0 and self.length > 0 and self.voxels >= 1):
             raise ValueError("moment, length must be > 0 and voxels >= 1")
+        if not (0 <= self.damping < 1 and self.force_scale > 0):
+            raise ValueError("damping must be in [0, 1) and force_scale > 0 N")
 
 
 @dataclass(frozen=True)
@@ -133,14 +142,16 @@ class PoseController:
         scaled uniformly (``apply_limits``). ``saturated`` is true when either happened.
         """
         a = np.asarray(a, float)
-        limits = self.params.limits
-        if a.shape[1] == a.shape[0]:
-            try:
-                inv = np.linalg.inv(a)
-            except np.linalg.LinAlgError:
-                inv = np.linalg.pinv(a)
-        else:
-            inv = np.linalg.pinv(a)
+        p = self.params
+        limits = p.limits
+        # Rows scaled to comparable units (|B_des|, force_scale), then a damped inverse
+        # V diag(σ / (σ² + λ²)) Uᵀ with λ = damping·σ_max: exact where α is well conditioned,
+        # bounded gain near singular poses instead of currents that blow up.
+        w = np.array([1 / p.field_magnitude] * 2 + [1 / p.force_scale] * (a.shape[0] - 2))
+        u, sig, vt = np.linalg.svd(w[:, None] * a, full_matrices=False)
+        lam = p.damping * float(sig[0]) if sig.size else 0.0
+        gain = np.divide(sig, sig * sig + lam * lam, out=np.zeros_like(sig), where=sig > 0)
+        inv = (vt.T * gain) @ u.T * w[None, :]
         zeros = np.zeros(2)
         i_b = inv @ np.concatenate([field_des, zeros])
         i_f = inv @ np.concatenate([zeros, force_des])

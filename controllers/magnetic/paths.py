@@ -38,8 +38,9 @@ poses as in the paper:
   ``p4_radii`` (rotated 45° to the coil axes), each run counter-clockwise at a constant 45° heading
   (turning at a vertex on an axis would pass a singular cardinal heading), the next square reached
   by a radial move along +x.
-- **P5** circles about the centre, three diameters ``p5_diameters``, heading along the tangent:
-  it passes the singular poses (on a coil axis, pointing along the other pair) the paper notes.
+- **P5** circles about the centre, three diameters ``p5_diameters``, heading along the tangent,
+  each starting (and the radial moves between them made) on the 45° diagonal: it passes the
+  singular poses (on a coil axis, pointing along the other pair) the paper notes.
 """
 
 from __future__ import annotations
@@ -207,8 +208,10 @@ def standard_waypoints(name: str, geometry: Mapping[str, Any]) -> np.ndarray:
         return np.array(pts)
     if name == "P5":
         pts = []
-        for dia in geometry["p5_diameters"]:
-            c = _circle(float(dia) / 2, 0.0, 1.0, 72)
+        for k, dia in enumerate(geometry["p5_diameters"]):
+            # Each circle starts on the 45° diagonal, where the radial move from the previous one
+            # (heading 135°) is far from singular; phase and heading run on continuously.
+            c = _circle(float(dia) / 2, np.pi / 4 + 2 * np.pi * k, 1.0, 72)
             c[:, 2] += np.pi / 2  # tangent heading, counter-clockwise
             pts.append(c)
         return np.concatenate(pts)

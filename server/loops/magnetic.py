@@ -145,6 +145,8 @@ def controller_from_config(config: Mapping[str, Any], model_name: str) -> PoseCo
             length=float(mag["agent"]["length"]),
             voxels=int(mag["agent"]["voxels"]),
             limits=CurrentLimits.from_config(mag["limits"]),
+            damping=float(ctl["allocation"]["damping"]),
+            force_scale=float(ctl["allocation"]["force_scale"]),
         )
     )
 
