@@ -65,6 +65,7 @@ class Settings(BaseModel):
     stream_rate_hz: float = Field(gt=0)
     stream_rate_max_hz: float = Field(gt=0)
     ws_send_timeout_s: float = Field(gt=0)
+    ws_compression: bool
     event_log_size: int = Field(ge=10)
     store_path: str
     store_flush_interval_s: float = Field(gt=0, le=0.2)

@@ -50,10 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 async def _load(
     base: str, rigs: list[str], clients: int, rate_hz: float, rps: float, seconds: float
 ) -> dict[str, Any]:
-    import httpx
     from websockets.asyncio.client import connect
 
     ws_base = base.replace("http://", "ws://")
+    host, port = base.removeprefix("http://").split(":")
     deadline = asyncio.get_running_loop().time() + seconds
     received = [0] * clients
     rest = {"ok": 0, "error": 0, "latency_s": []}
@@ -61,7 +61,7 @@ async def _load(
     async def ws_client(i: int) -> None:
         rig = rigs[i % len(rigs)]
         url = f"{ws_base}/ws/{rig}?token={TOKEN}&rate_hz={rate_hz}"
-        async with connect(url, max_size=None) as ws:
+        async with connect(url, max_size=None, compression=None) as ws:
             while asyncio.get_running_loop().time() < deadline:
                 try:
                     await asyncio.wait_for(ws.recv(), timeout=1.0)
@@ -69,33 +69,52 @@ async def _load(
                 except TimeoutError:
                     continue
 
-    async def one(client: httpx.AsyncClient, path: str) -> None:
+    # A minimal HTTP/1.1 keep-alive client on a pool of connections: the load generator must
+    # cost far less CPU than what it loads (a full client library would be the bottleneck).
+    pool: asyncio.Queue = asyncio.Queue()
+
+    async def connection() -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        return await asyncio.open_connection(host, int(port))
+
+    async def one(path: str) -> None:
         t0 = time.perf_counter()
+        reader, writer = await pool.get()
         try:
-            r = await client.get(path)
-            rest["ok" if r.status_code == 200 else "error"] += 1
-        except httpx.HTTPError:
+            auth = f"Authorization: Bearer {TOKEN}"
+            writer.write(f"GET {path} HTTP/1.1\r\nHost: {host}\r\n{auth}\r\n\r\n".encode())
+            head = await reader.readuntil(b"\r\n\r\n")
+            status = int(head.split(b" ", 2)[1])
+            length = 0
+            for line in head.split(b"\r\n"):
+                if line.lower().startswith(b"content-length:"):
+                    length = int(line.split(b":", 1)[1])
+            await reader.readexactly(length)
+            rest["ok" if status == 200 else "error"] += 1
+            pool.put_nowait((reader, writer))
+        except (OSError, asyncio.IncompleteReadError, ValueError):
             rest["error"] += 1
+            writer.close()
+            pool.put_nowait(await connection())
         rest["latency_s"].append(time.perf_counter() - t0)
 
     async def rest_load() -> None:
-        limits = httpx.Limits(max_connections=32)
-        headers = {"Authorization": f"Bearer {TOKEN}"}
-        async with httpx.AsyncClient(
-            base_url=base, headers=headers, limits=limits, timeout=10
-        ) as client:
-            loop = asyncio.get_running_loop()
-            next_t, k, tasks = loop.time(), 0, set()
-            paths = [*REST_PATHS, *(f"/api/{r}/state" for r in rigs)]
-            while loop.time() < deadline:
-                task = asyncio.create_task(one(client, paths[k % len(paths)]))
-                tasks.add(task)
-                task.add_done_callback(tasks.discard)
-                k += 1
-                next_t += 1.0 / rps
-                await asyncio.sleep(max(0.0, next_t - loop.time()))
-            if tasks:
-                await asyncio.wait(tasks, timeout=10)
+        for _ in range(16):
+            pool.put_nowait(await connection())
+        loop = asyncio.get_running_loop()
+        next_t, k, tasks = loop.time(), 0, set()
+        paths = [*REST_PATHS, *(f"/api/{r}/state" for r in rigs)]
+        while loop.time() < deadline:
+            task = asyncio.create_task(one(paths[k % len(paths)]))
+            tasks.add(task)
+            task.add_done_callback(tasks.discard)
+            k += 1
+            next_t += 1.0 / rps
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+        if tasks:
+            await asyncio.wait(tasks, timeout=10)
+        while not pool.empty():
+            _reader, writer = pool.get_nowait()
+            writer.close()
 
     await asyncio.gather(*(ws_client(i) for i in range(clients)), rest_load())
     lat = sorted(rest["latency_s"]) or [0.0]
@@ -179,7 +198,12 @@ def run(args: argparse.Namespace) -> int:
     nice_problem = apply_process_nice(settings)
     app = create_app(settings)
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=0, log_level="error", ws="websockets-sansio"
+        app,
+        host="127.0.0.1",
+        port=0,
+        log_level="error",
+        ws="websockets-sansio",
+        ws_per_message_deflate=settings.ws_compression,
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)

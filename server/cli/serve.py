@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         host=settings.host,
         port=settings.port,
         ws="websockets-sansio",
+        ws_per_message_deflate=settings.ws_compression,
         log_level=args.log_level,
         lifespan="on",
     )
