@@ -37,7 +37,11 @@ def _commands() -> list[Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every discovered subcommand."""
-    parser = argparse.ArgumentParser(prog="softmag", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="softmag",
+        description="softmag: the control station of the soft arm and the magnetic rig "
+        "(simulated twins by default). Every command that prints figures takes --json.",
+    )
     groups: dict[tuple[str, ...], argparse._SubParsersAction] = {
         (): parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     }
