@@ -23,10 +23,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api import estop, health, jobs, leases, magnetic, runs, soft
+from server.api import estop, health, jobs, leases, magnetic, runs, soft, ws_models
 from server.auth import COOKIE, AuthError, LeaseError
 from server.jobs import JobError
-from server.rigs.base import RigBusy
+from server.rigs.base import ModelUnavailable, RigBusy
 from server.runtime import RigFactory, Runtime, build_runtime
 from server.settings import Settings
 
@@ -67,6 +67,10 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _busy(request: Request, exc: RigBusy) -> JSONResponse:
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
+    @app.exception_handler(ModelUnavailable)
+    async def _model(request: Request, exc: ModelUnavailable) -> JSONResponse:
+        return JSONResponse(status_code=exc.status, content={"detail": str(exc)})
+
     @app.exception_handler(JobError)
     async def _job(request: Request, exc: JobError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": str(exc)})
@@ -75,6 +79,38 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _value(request: Request, exc: ValueError) -> JSONResponse:
         # Models and rigs validate their inputs with ValueErrors that say what is wrong.
         return JSONResponse(status_code=422, content={"detail": str(exc)})
+
+
+def _export_ws_schemas(app: FastAPI) -> None:
+    """List the websocket message models (:mod:`server.api.ws_models`) in the OpenAPI
+    components, next to the REST models (OpenAPI has no websocket operations of its own)."""
+    from fastapi.openapi.utils import get_openapi
+    from pydantic.json_schema import models_json_schema
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                routes=app.routes,
+                tags=app.openapi_tags,
+            )
+            _keys, defs = models_json_schema(
+                [(m, "serialization") for m in ws_models.WS_MESSAGES.values()],
+                ref_template="#/components/schemas/{model}",
+            )
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, sub in defs.get("$defs", {}).items():
+                components.setdefault(name, sub)
+            schema["x-websocket-messages"] = {
+                path: {"$ref": f"#/components/schemas/{m.__name__}"}
+                for path, m in ws_models.WS_MESSAGES.items()
+            }
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _announce(runtime: Runtime) -> None:
@@ -143,11 +179,12 @@ def create_app(
         ],
     )
     _install_error_handlers(app)
-    for module in (health, estop, leases, magnetic, soft, runs, jobs):
+    for module in (health, estop, leases, magnetic, soft, runs, jobs, ws_models):
         app.include_router(module.router, prefix="/api")
     from server.streams import router as ws_router
 
     app.include_router(ws_router)
+    _export_ws_schemas(app)
 
     @app.middleware("http")
     async def body_limit(request: Request, call_next: Any) -> Any:

@@ -18,6 +18,9 @@ with every new event (``missed`` counts those that fell off the log before they 
 ``/ws/jobs?token=…`` sends ``{"type": "jobs", "jobs": [...]}`` whenever a job's progress or status
 changes.
 
+Every message is serialised through its pydantic model in :mod:`server.api.ws_models` (JSON
+schema at ``GET /api/schema/ws`` and in the OpenAPI components).
+
 Authentication: token as query parameter ``token``, ``softmag_token`` cookie, or header; without a
 valid one the handshake is refused (HTTP 403, close code 1008).
 """
@@ -26,13 +29,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import math
 import threading
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from server.api.ws_models import EventsMessage, JobsMessage, state_message
 from server.auth import OPERATOR, AuthError, authenticate, token_from
 from server.runtime import Runtime
 from server.store import json_safe
@@ -47,7 +50,7 @@ class StateEncoder:
         self._lock = threading.Lock()
         self._cache: dict[str, tuple[int, str | None]] = {}
 
-    def encoded(self, rig_name: str, cell: Any) -> tuple[int, str | None]:
+    def encoded(self, rig_name: str, cell: Any, rig_class: str = "") -> tuple[int, str | None]:
         version, value = cell.get()
         with self._lock:
             cached = self._cache.get(rig_name)
@@ -55,11 +58,7 @@ class StateEncoder:
                 return cached
         text = None
         if value is not None:
-            text = json.dumps(
-                {"type": "state", "rig": rig_name, "seq": version, "state": json_safe(value)},
-                allow_nan=False,
-                separators=(",", ":"),
-            )
+            text = state_message(rig_name, version, json_safe(value), rig_class)
         with self._lock:
             self._cache[rig_name] = (version, text)
         return version, text
@@ -152,9 +151,7 @@ async def events_stream(ws: WebSocket) -> None:
             return None
         if events:
             state["last"] = events[-1]["id"]
-        return json.dumps(
-            {"type": "events", "events": json_safe(events), "missed": missed}, allow_nan=False
-        )
+        return EventsMessage(events=json_safe(events), missed=missed).model_dump_json()
 
     await _paced(ws, 0.05, runtime.settings.ws_send_timeout_s, next_message)
 
@@ -177,7 +174,7 @@ async def jobs_stream(ws: WebSocket) -> None:
                 changed.append(job)
         if not changed:
             return None
-        return json.dumps({"type": "jobs", "jobs": json_safe(changed)}, allow_nan=False)
+        return JobsMessage(jobs=json_safe(changed)).model_dump_json()
 
     await _paced(ws, 0.2, runtime.settings.ws_send_timeout_s, next_message)
 
@@ -209,7 +206,7 @@ async def rig_stream(ws: WebSocket, rig_name: str) -> None:
     sent = {"seq": -1}
 
     def next_message() -> str | None:
-        version, text = encoder.encoded(rig_name, rig.state)
+        version, text = encoder.encoded(rig_name, rig.state, type(rig).__name__)
         if text is None or version == sent["seq"]:
             return None
         sent["seq"] = version

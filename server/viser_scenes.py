@@ -76,6 +76,33 @@ def _heat(values: np.ndarray) -> np.ndarray:
     )
 
 
+CAMERA_FOV_RAD = 75.0 * np.pi / 180.0  # viser's (three.js) default vertical field of view
+
+
+def _camera(
+    centre: tuple[float, ...], extent: float, direction: tuple[float, float, float]
+) -> dict[str, list[float]]:
+    """A camera looking at ``centre`` from along ``direction``, far enough for a sphere of
+    radius ``extent`` (m, world) to fill the view (10 % margin)."""
+    d = np.asarray(direction, float)
+    d /= np.linalg.norm(d)
+    distance = 1.1 * extent / np.sin(CAMERA_FOV_RAD / 2)
+    c = np.asarray(centre, float)
+    return {"position": (c + distance * d).round(4).tolist(), "look_at": c.round(4).tolist()}
+
+
+def _camera_over(cameras: list[dict[str, list[float]]]) -> dict[str, list[float]]:
+    """One camera framing several: at the mean look-at, backed off by the largest spread."""
+    looks = np.array([c["look_at"] for c in cameras])
+    offsets = np.array([np.subtract(c["position"], c["look_at"]) for c in cameras])
+    centre = looks.mean(axis=0)
+    spread = float(np.max(np.linalg.norm(looks - centre, axis=1)))
+    back = offsets.mean(axis=0)
+    norm = float(np.linalg.norm(back))
+    back = back / norm * (norm + 1.1 * spread / np.sin(CAMERA_FOV_RAD / 2))
+    return {"position": (centre + back).round(4).tolist(), "look_at": centre.round(4).tolist()}
+
+
 class ViserScenes:
     """The viser server and the nodes of both rigs' scenes."""
 
@@ -95,10 +122,18 @@ class ViserScenes:
         scene = self.server.scene
         scene.set_up_direction("+y")
         scene.add_grid("/floor", width=2.0, height=2.0, plane="xz", position=(0.0, -0.6, 0.4))
+        # Initial camera per scene (world coordinates, m), framing the rig: the console embeds a
+        # scene with viser's ?initialCameraPosition/LookAt URL parameters, and the server's own
+        # initial camera (a plain viser tab, "Reset View") frames every scene.
+        self.cameras: dict[str, dict[str, list[float]]] = {}
         if "soft" in runtime.rigs:
             self._make_soft()
         if "magnetic" in runtime.rigs:
             self._make_magnetic()
+        if self.cameras:
+            self.cameras["/"] = _camera_over(list(self.cameras.values()))
+            self.server.initial_camera.look_at = tuple(self.cameras["/"]["look_at"])
+            self.server.initial_camera.position = tuple(self.cameras["/"]["position"])
         self._thread = threading.Thread(target=self._run, name="viser-scenes", daemon=True)
         self._thread.start()
 
@@ -123,6 +158,9 @@ class ViserScenes:
             visible=False,
         )
         self._soft_path_key: int | None = None
+        # The arm hangs along +z from its base; fully bent it sweeps |x|, |y| up to its length.
+        reach = float(np.sum(self.runtime.rigs["soft"].params.limits.length_max))
+        self.cameras["/soft"] = _camera((0.0, -0.25 * reach, 0.5 * reach), reach, (1.0, 0.35, 0.5))
 
     def _make_magnetic(self) -> None:
         sc = self.server.scene
@@ -174,6 +212,11 @@ class ViserScenes:
             visible=False,
         )
         self._mag_path_key: int | None = None
+        coils = coils_from_config(cfg["coils"])
+        extent = max(float(np.linalg.norm(c.centre)) + c.length / 2 for c in coils)
+        self.cameras["/magnetic"] = _camera(
+            MAGNETIC_OFFSET, extent * MAGNETIC_SCALE, (0.0, 1.0, 0.45)
+        )
         self.field_points = disc_grid(radius, FIELD_PITCH_M)
         n = len(self.field_points)
         base = np.column_stack([self.field_points, np.zeros(n)])

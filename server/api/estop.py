@@ -1,4 +1,10 @@
-"""E-stop: any authenticated caller (viewer included) may press it; only an operator resets it."""
+"""E-stop: any authenticated caller (viewer included) may press it; only an operator resets it.
+
+The state reported here follows the rigs: ``latched`` is true only once the e-stop was pressed
+*and* every rig has confirmed its safe state (:attr:`Rig.safe_confirmed`: the actuators made
+safe after the last cycle that could still have commanded them); between the press and that,
+``engaging`` is true. ``POST /api/estop`` returns only after every rig is safe.
+"""
 
 from __future__ import annotations
 
@@ -12,19 +18,31 @@ from server.api.models import EStopIn, EStopOut
 router = APIRouter(prefix="/estop", tags=["estop"])
 
 
+def estop_view(runtime: Any, status: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The e-stop's status with ``latched`` / ``engaging`` / ``rigs_safe`` from the rigs."""
+    status = dict(runtime.estop.status() if status is None else status)
+    safe = {name: rig.safe_confirmed for name, rig in runtime.rigs.items()}
+    pressed = bool(status["latched"])
+    status["rigs_safe"] = safe
+    status["latched"] = pressed and all(safe.values())
+    status["engaging"] = pressed and not status["latched"]
+    return status
+
+
 @router.post("", response_model=EStopOut, summary="Stop both rigs now (latched)")
 def press(
     runtime: RuntimeDep, who: ViewerDep, body: Annotated[EStopIn | None, Body()] = None
 ) -> dict[str, Any]:
     reason = body.reason if body is not None else "e-stop"
-    return runtime.estop.trigger(reason, source=who.role)
+    # trigger() returns after each rig's second phase (safe after its last live cycle)
+    return estop_view(runtime, runtime.estop.trigger(reason, source=who.role))
 
 
 @router.post("/reset", response_model=EStopOut, summary="Unlatch the e-stop (operator)")
 def reset(runtime: RuntimeDep, who: OperatorDep) -> dict[str, Any]:
-    return runtime.estop.reset(source=who.role)
+    return estop_view(runtime, runtime.estop.reset(source=who.role))
 
 
 @router.get("", response_model=EStopOut, summary="E-stop state")
 async def state(runtime: RuntimeDep, _who: ViewerDep) -> dict[str, Any]:
-    return runtime.estop.status()
+    return estop_view(runtime)

@@ -5,12 +5,18 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from server.api.deps import RuntimeDep, ViewerDep
+from server.api.estop import estop_view
 from server.api.models import EStopOut, RigStatusOut
 
 router = APIRouter(tags=["health"])
+
+
+class CameraOut(BaseModel):
+    position: list[float] = Field(description="world coordinates of the viser scene, m")
+    look_at: list[float]
 
 
 class ViserOut(BaseModel):
@@ -18,6 +24,11 @@ class ViserOut(BaseModel):
     host: str
     port: int | None
     scenes: list[str]
+    cameras: dict[str, CameraOut] = Field(
+        default_factory=dict,
+        description="initial camera framing each scene ('/' = all), for viser's "
+        "?initialCameraPosition=&initialCameraLookAt= URL parameters",
+    )
 
 
 class StoreOut(BaseModel):
@@ -26,7 +37,7 @@ class StoreOut(BaseModel):
 
 
 class HealthOut(BaseModel):
-    status: str  # "ok", "estop" or "fault"
+    status: str  # "ok", "estop" (latched, every rig safe), "estop_engaging" or "fault"
     role: str
     rigs: dict[str, RigStatusOut]
     rigs_off: list[str]
@@ -52,17 +63,25 @@ async def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
     )
     viser = runtime.extras.get("viser")
     s = runtime.settings
+    estop = estop_view(runtime)
     return {
-        "status": "estop" if runtime.estop.latched else "fault" if faulted else "ok",
+        "status": "estop"
+        if estop["latched"]
+        else "estop_engaging"
+        if estop["engaging"]
+        else "fault"
+        if faulted
+        else "ok",
         "role": who.role,
         "rigs": rigs,
         "rigs_off": [n for n in ("magnetic", "soft") if n not in runtime.rigs],
-        "estop": runtime.estop.status(),
+        "estop": estop,
         "viser": {
             "enabled": viser is not None,
             "host": s.viser_host,
             "port": viser.port if viser is not None else None,
             "scenes": viser.scene_names if viser is not None else [],
+            "cameras": viser.cameras if viser is not None else {},
         },
         "store": {"path": str(runtime.store.path), "writer_error": runtime.store.writer_error},
         "leases": runtime.leases.status(),

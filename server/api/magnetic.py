@@ -66,6 +66,47 @@ class StoppedOut(BaseModel):
     run_id: int | None
 
 
+class CoilOut(BaseModel):
+    name: str
+    centre_mm: list[float] = Field(description="coil centre, dish frame, mm")
+    axis: list[float] = Field(description="unit axis (B in the bore for positive current)")
+    r_inner_mm: float
+    r_outer_mm: float
+    length_mm: float
+    turns: int
+
+
+class NeedleOut(BaseModel):
+    length_mm: float
+    diameter_mm: float
+    moment_a_m2: float
+
+
+class CurrentLimitsOut(BaseModel):
+    per_coil_a: float
+    supply_a: float = Field(description="largest total Σ|i_k| of the shared supply, A")
+
+
+class SpeedOut(BaseModel):
+    default_mm_s: float = Field(description="speed of the standard paths P1–P5")
+    max_mm_s: float = Field(description="largest speed accepted for a path")
+    max_angular_deg_s: float
+    turn_deg_s: float = Field(description="angular speed of turns in place")
+
+
+class GeometryOut(BaseModel):
+    dish_radius_mm: float
+    reach_radius_mm: float = Field(
+        description="waypoints must lie within this radius (dish − needle/2 − margin)"
+    )
+    path_margin_mm: float
+    needle: NeedleOut
+    coils: list[CoilOut]
+    current_limits: CurrentLimitsOut
+    speed: SpeedOut
+    hold_s: float = Field(description="settling hold at a path's first waypoint")
+
+
 class MapOut(BaseModel):
     model: str
     pitch_mm: float
@@ -78,6 +119,15 @@ class MapOut(BaseModel):
 async def state(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
     version, snap = rig.state.get()
     return json_safe({"seq": version, "state": snap, "status": rig.status()})
+
+
+@router.get(
+    "/geometry",
+    response_model=GeometryOut,
+    summary="Dish, reach, needle, coils, current and speed limits (from the configuration)",
+)
+async def geometry(rig: MagneticRigDep, _who: ViewerDep) -> dict[str, Any]:
+    return rig.geometry()
 
 
 @router.get("/models", response_model=ModelsOut, summary="Field models offered, and the active")

@@ -47,6 +47,9 @@ class RigStatusOut(BaseModel):
     rig: str
     mode: str
     estop_latched: bool
+    estop_safe: bool = Field(
+        False, description="the rig confirmed its safe state after its last live cycle"
+    )
     estop_reason: str | None
     loops: dict[str, LoopStatsOut]
     faults: list[dict[str, Any]]
@@ -54,11 +57,15 @@ class RigStatusOut(BaseModel):
 
 
 class EStopOut(BaseModel):
-    latched: bool
+    latched: bool = Field(description="true only once every rig has confirmed its safe state")
+    engaging: bool = Field(False, description="pressed; rigs being made safe (not yet latched)")
     reason: str | None
     since_unix_s: float | None
     source: str | None
-    rigs: dict[str, bool]
+    rigs: dict[str, bool] = Field(description="per rig: refusing commands (latched)")
+    rigs_safe: dict[str, bool] = Field(
+        default_factory=dict, description="per rig: safe state confirmed"
+    )
     ended_runs: dict[str, int | None] | None = None
     errors: dict[str, str] | None = None
 

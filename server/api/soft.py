@@ -45,12 +45,19 @@ class Point(Strict):
 class TrajectoryIn(Strict):
     shape: Shape | None = Field(None, description="a paper shape, or None with points")
     points: list[Point] | None = Field(None, min_length=1, max_length=5000)
-    model: Literal["cc", "pure_nn", "hybrid"] = "cc"
+    model: Literal["cc", "pure_nn", "hybrid", "closed_loop"] = "cc"
+    base_model: Literal["cc", "pure_nn", "hybrid"] | None = Field(
+        None,
+        description="closed_loop only: the open-loop model of the first pass "
+        "(default: hybrid when trained, else cc)",
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> TrajectoryIn:
         if (self.shape is None) == (self.points is None):
             raise ValueError("give exactly one of 'shape' or 'points'")
+        if self.base_model is not None and self.model != "closed_loop":
+            raise ValueError("base_model is only for model 'closed_loop'")
         return self
 
 
@@ -63,6 +70,16 @@ class CommandOut(BaseModel):
 
 class ModelsOut(BaseModel):
     models: list[str]
+
+
+class WorkspaceOut(BaseModel):
+    x_mm: list[float] = Field(description="[min, max] of the reachable tip x, base frame, mm")
+    y_mm: list[float]
+    z_mm: list[float]
+    radial_max_mm: float = Field(description="largest distance of the tip from the z axis")
+    straight_z_mm: list[float] = Field(description="z of the unbent arm, shortest to longest")
+    samples: int = Field(description="joint-space samples the extents come from")
+    ik_tolerance_mm: float = Field(description="a point the CC IK misses by more is refused")
 
 
 class StoppedOut(BaseModel):
@@ -84,6 +101,15 @@ def _out(cmd: dict[str, Any]) -> dict[str, Any]:
 async def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
     version, snap = rig.state.get()
     return json_safe({"seq": version, "state": snap, "status": rig.status()})
+
+
+@router.get(
+    "/workspace",
+    response_model=WorkspaceOut,
+    summary="Reachable tip extents of the configured kinematics (base frame, mm)",
+)
+def workspace(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    return rig.workspace()
 
 
 @router.get("/models", response_model=ModelsOut, summary="Inverse models available")
@@ -137,6 +163,15 @@ def start_run(
     runtime: RuntimeDep,
     _lease: SoftLeaseDep,
 ) -> dict[str, Any]:
+    """Models: ``cc`` — the CC inverse kinematics of each point; ``pure_nn`` / ``hybrid`` — the
+    learned inverse models (checkpoints ``<soft_checkpoint_dir>/<model>.pt``; 503 when not
+    trained yet, 409 when trained for a different arm configuration); ``closed_loop`` — camera
+    feedback: the path is run ``soft_learning.experiment.closed_loop_iterations`` + 1 times in
+    one run, the first pass with ``base_model``'s open-loop commands, each later pass with every
+    point's command corrected from the tip position the camera measured at that point on the
+    pass before (``x ← x + k J_p⁺(x)(p_target − p_measured)`` in the CC curvature chart,
+    ``k`` = ``closed_loop_gain``; the corrector of ``softmag experiment soft --closed-loop``).
+    Its samples carry a ``pass`` column; the summary gives each pass's mean error."""
     rig.require_ready()
     if body.shape is not None:
         from server.experiments.soft import target_positions
@@ -148,6 +183,19 @@ def start_run(
             raise ValueError(f"at most {runtime.settings.max_path_points} points")
         targets = np.array([[p.x_mm, p.y_mm, p.z_mm] for p in body.points]) * 1e-3
         name = "user"
+    source = {"source": "shape" if body.shape else "points"}
+    if body.model == "closed_loop":
+        base = body.base_model or rig.default_base_model()
+        run_id, first, passes = rig.start_closed_loop_run(name, targets, base, source)
+        return {
+            "run_id": run_id,
+            "rig": "soft",
+            "kind": "trajectory",
+            "model": body.model,
+            "path": name,
+            "n_points": len(targets),
+            "duration_s": passes * first.duration_s,
+        }
     plan = rig.plan(name, targets, body.model)
     run_id = rig.start_trajectory_run(
         plan, body.model, {"source": "shape" if body.shape else "points"}

@@ -30,6 +30,15 @@ class RigBusy(ValueError):
     """The command conflicts with the rig's state (a run in progress, e-stop latched)."""
 
 
+class ModelUnavailable(RuntimeError):
+    """A model the command asks for cannot be used: ``status`` 503 when it is not there (not
+    trained yet), 409 when it exists but does not fit this rig's configuration."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
 @dataclass(frozen=True)
 class ActiveRun:
     id: int
@@ -58,6 +67,7 @@ class Rig(abc.ABC):
         self._run: ActiveRun | None = None
         self._run_lock = threading.RLock()
         self._latched = False
+        self._safe_confirmed = False
         self._estop_reason: str | None = None
         self._faults: list[dict[str, Any]] = []
 
@@ -94,6 +104,12 @@ class Rig(abc.ABC):
     def latched(self) -> bool:
         return self._latched
 
+    @property
+    def safe_confirmed(self) -> bool:
+        """True once an e-stop's second phase has put the actuators safe after the last cycle
+        that could still have commanded them (False while not latched, or still settling)."""
+        return self._safe_confirmed
+
     def estop(self, reason: str) -> int | None:
         """Safe state, latched: loops held (they keep sensing, never actuate), any run ended as
         "estop". Returns the id of the run it ended, if any."""
@@ -103,6 +119,7 @@ class Rig(abc.ABC):
     def estop_now(self, reason: str) -> None:
         """First phase, immediate: latch, hold the loops, actuators safe."""
         self._latched = True
+        self._safe_confirmed = False
         self._estop_reason = reason
         for loop in self.loops.values():
             loop.hold()
@@ -116,12 +133,14 @@ class Rig(abc.ABC):
         for loop in self.loops.values():
             loop.wait_cycles(1, timeout=0.5)
         self.safe()
+        self._safe_confirmed = True
         return ended
 
     def reset_estop(self) -> None:
         """Unlatch: loops resume from a clean state (no run is resumed)."""
         self.on_reset()
         self._latched = False
+        self._safe_confirmed = False
         self._estop_reason = None
         for loop in self.loops.values():
             if not loop.faulted:
@@ -230,6 +249,7 @@ class Rig(abc.ABC):
             "rig": self.name,
             "mode": self.mode,
             "estop_latched": self._latched,
+            "estop_safe": self._safe_confirmed,
             "estop_reason": self._estop_reason,
             "loops": {name: loop.stats().as_dict() for name, loop in self.loops.items()},
             "faults": list(self._faults),

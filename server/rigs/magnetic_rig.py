@@ -346,3 +346,45 @@ class MagneticRig(Rig):
         from controllers.magnetic.singularity import disc_grid
 
         return disc_grid(float(self.config["magnetic"]["dish"]["radius"]), pitch_m)
+
+    # ---------------------------------------------------------------- geometry (any thread)
+    def geometry(self) -> dict[str, Any]:
+        """The rig as the console draws and validates it, in edge units (mm, A, mm/s), read
+        from the configuration the models were built from: dish, reach, needle, coils, current
+        and speed limits."""
+        from controllers.magnetic.actuation import CurrentLimits
+        from controllers.magnetic.coils import coils_from_config
+
+        mag, paths = self.config["magnetic"], self.config["magnetic_control"]["paths"]
+        limits = CurrentLimits.from_config(mag["limits"])
+        coils = coils_from_config(mag["coils"])
+        return {
+            "dish_radius_mm": float(mag["dish"]["radius"]) * 1e3,
+            "reach_radius_mm": self.limits.max_radius * 1e3,
+            "path_margin_mm": self.limits.margin * 1e3,
+            "needle": {
+                "length_mm": float(mag["agent"]["length"]) * 1e3,
+                "diameter_mm": float(self.config["magnetic_sim"]["agent"]["diameter"]) * 1e3,
+                "moment_a_m2": float(mag["agent"]["moment"]),
+            },
+            "coils": [
+                {
+                    "name": c.name,
+                    "centre_mm": (np.asarray(c.centre) * 1e3).tolist(),
+                    "axis": np.asarray(c.axis).tolist(),
+                    "r_inner_mm": c.r_inner * 1e3,
+                    "r_outer_mm": c.r_outer * 1e3,
+                    "length_mm": c.length * 1e3,
+                    "turns": c.turns,
+                }
+                for c in coils
+            ],
+            "current_limits": {"per_coil_a": limits.per_coil, "supply_a": limits.supply},
+            "speed": {
+                "default_mm_s": float(paths["speed"]["default"]) * 1e3,
+                "max_mm_s": self.limits.max_speed * 1e3,
+                "max_angular_deg_s": float(np.degrees(self.limits.max_angular_speed)),
+                "turn_deg_s": float(paths["angular_speed_deg"]),
+            },
+            "hold_s": float(paths["hold"]),
+        }

@@ -17,13 +17,19 @@ length calibration (:func:`controllers.soft.bellows.pressure_for_length`).
 Models of a trajectory run: ``"cc"`` — the full CC inverse kinematics on each point's position;
 ``"pure_nn"`` / ``"hybrid"`` — the learned inverse models (pure network, CC prior + network) from
 their checkpoints (``<soft_checkpoint_dir>/<name>.pt``, written by ``softmag experiment soft``),
-fed each point's position with the orientation the CC solution has there.
+fed each point's position with the orientation the CC solution has there. ``"closed_loop"`` —
+camera feedback over repeated passes: the experiment's own corrector
+(:func:`server.experiments.soft.track`, ``soft_learning.experiment.closed_loop_iterations`` /
+``closed_loop_gain``) drives the live arm as its plant; each pass runs the whole path, the tip
+pose the camera measured at the end of each point's period is fed back into the next pass's
+commands, starting from a base model's open-loop commands (hybrid when trained, else CC).
 
 Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``), motors holding.
 """
 
 from __future__ import annotations
 
+import pickle
 import queue
 import threading
 from collections.abc import Mapping
@@ -46,11 +52,12 @@ from server.loops.pressure import (
     pressure_loop_params_from_config,
 )
 from server.loops.thread import LatestCell, LoopThread
-from server.rigs.base import Rig, RigBusy
+from server.rigs.base import ModelUnavailable, Rig, RigBusy
 from server.rigs.soft import SoftDevices
 from server.store import RunStore
 
 MODELS = ("cc", "pure_nn", "hybrid")
+CLOSED_LOOP = "closed_loop"
 COLUMNS = [
     "t_s",
     "point",
@@ -94,10 +101,19 @@ class Plan:
     pressures_pa: np.ndarray  # (n, 2)
     point_period_s: float
     settle_s: float
+    # Closed-loop passes: the pass number, the measured pose per point (n, 6) (position m,
+    # ZYX Euler rad) filled by the arm loop, and set when the pass has run its duration.
+    pass_index: int | None = None
+    measured: np.ndarray | None = None
+    done: threading.Event | None = None
 
     @property
     def duration_s(self) -> float:
         return len(self.targets) * self.point_period_s + self.settle_s
+
+
+class _RunEnded(Exception):
+    """A closed-loop run was stopped, e-stopped or faulted between passes."""
 
 
 class SoftRig(Rig):
@@ -148,6 +164,7 @@ class SoftRig(Rig):
         self._q_cmd: np.ndarray | None = None
         self._idle_status: PressureStatus | None = None
         self._lock = threading.Lock()
+        self._workspace: dict[str, Any] | None = None
         self.pressure_state: LatestCell[Any] = LatestCell()
         rate = self.pressure.rate_hz
         self.add_loop(
@@ -296,7 +313,12 @@ class SoftRig(Rig):
         return {**out, "q": q}
 
     def model_names(self) -> list[str]:
-        return [m for m in MODELS if m == "cc" or (self.checkpoint_dir / f"{m}.pt").is_file()]
+        learned = [m for m in MODELS if m == "cc" or (self.checkpoint_dir / f"{m}.pt").is_file()]
+        return [*learned, CLOSED_LOOP]
+
+    def default_base_model(self) -> str:
+        """The open-loop model a closed-loop run starts from: hybrid when trained, else CC."""
+        return "hybrid" if "hybrid" in self.model_names() else "cc"
 
     def _model_q(self, model: str, targets: np.ndarray) -> np.ndarray:
         q_cc = self.ik(targets)
@@ -306,28 +328,58 @@ class SoftRig(Rig):
             raise ValueError(f"unknown model {model!r}; expected one of {list(MODELS)}")
         learned = self._learned.get(model)
         if learned is None:
-            path = self.checkpoint_dir / f"{model}.pt"
-            if not path.is_file():
-                raise ValueError(
-                    f"model {model!r} has no checkpoint at {path}; train it first "
-                    "(softmag experiment soft, or the soft_experiment job)"
-                )
-            from server.experiments.soft import feasible, load_model
-
-            learned, _meta = load_model(path, self.config)
-            self._learned[model] = (learned, feasible)
-            learned = self._learned[model]
+            learned = self._load_learned(model)
+            self._learned[model] = learned
         net, feasible = learned
         # The networks take full poses: the position asked, the orientation CC has there.
         poses = np.column_stack([targets, pose_from_transform(forward(q_cc))[:, 3:]])
         return feasible(net(poses), self.params)
+
+    def _load_learned(self, model: str) -> tuple[Any, Any]:
+        """The network of ``model`` from its checkpoint, checked against this arm: 503 when
+        there is none, 409 when it cannot be read or maps other than pose (6) → CC (6)."""
+        from server.experiments.soft import feasible, load_model
+
+        path = self.checkpoint_dir / f"{model}.pt"
+        if not path.is_file():
+            raise ModelUnavailable(
+                f"model {model!r} has no checkpoint at {path}; train it first "
+                "(softmag experiment soft, or the soft_experiment job)",
+                503,
+            )
+        try:
+            net, meta = load_model(path, self.config)
+        except (
+            ValueError,
+            KeyError,
+            TypeError,
+            OSError,
+            RuntimeError,
+            pickle.UnpicklingError,
+        ) as exc:
+            # (torch.load raises UnpicklingError for a file that is not a checkpoint at all)
+            raise ModelUnavailable(f"model {model!r}: {path} is not usable ({exc})", 409) from exc
+        n_q = 3 * self.params.n_segments
+        shape = (meta.get("n_in"), meta.get("n_out"))
+        if shape != (6, n_q) or meta.get("model") not in (None, model):
+            raise ModelUnavailable(
+                f"model {model!r}: {path} was trained for a different configuration "
+                f"(a {meta.get('model')!r} network {shape[0]} → {shape[1]}; this arm needs "
+                f"pose (6) → CC parameters ({n_q})); retrain it",
+                409,
+            )
+        return net, feasible
 
     def plan(self, name: str, targets_m: np.ndarray, model: str) -> Plan:
         """The commands of a trajectory through ``model``; ValueError if infeasible."""
         targets = np.atleast_2d(np.asarray(targets_m, float))
         if targets.ndim != 2 or targets.shape[1] != 3 or len(targets) < 1:
             raise ValueError(f"targets must have shape (n, 3), got {targets.shape}")
-        q = self._model_q(model, targets)
+        if model == CLOSED_LOOP:
+            raise ValueError("a closed-loop run is started with start_closed_loop_run")
+        return self._plan_for_q(name, targets, self._model_q(model, targets))
+
+    def _plan_for_q(self, name: str, targets: np.ndarray, q: np.ndarray, **extra: Any) -> Plan:
         c1, c2, p = self.commands_for(q)
         return Plan(
             name=name,
@@ -338,7 +390,102 @@ class SoftRig(Rig):
             pressures_pa=p,
             point_period_s=self.point_period_s,
             settle_s=self.settle_s,
+            **extra,
         )
+
+    def closed_loop_settings(self) -> tuple[int, float]:
+        """Passes after the first and the feedback gain (``soft_learning.experiment``)."""
+        exp = self.config["soft_learning"]["experiment"]
+        return int(exp["closed_loop_iterations"]), float(exp["closed_loop_gain"])
+
+    def start_closed_loop_run(
+        self, name: str, targets_m: np.ndarray, base_model: str, params: dict[str, Any]
+    ) -> tuple[int, Plan, int]:
+        """Start a closed-loop run (module docstring); returns (run id, first pass, passes).
+
+        The first pass's commands are computed here, so an infeasible path or a missing model
+        is refused (ValueError) before anything moves.
+        """
+        from server.experiments.soft import Target, track
+
+        if base_model not in MODELS:
+            raise ValueError(f"unknown base model {base_model!r}; expected one of {list(MODELS)}")
+        self._ready()
+        targets = np.atleast_2d(np.asarray(targets_m, float))
+        first = self.plan(name, targets, base_model)
+        iterations, gain = self.closed_loop_settings()
+        passes = iterations + 1
+        run_id = self.open_run(
+            kind="trajectory",
+            model=CLOSED_LOOP,
+            path=name,
+            params={
+                **params,
+                "base_model": base_model,
+                "passes": passes,
+                "closed_loop_gain": gain,
+                "points": len(targets),
+                "point_period_s": first.point_period_s,
+                "settle_s": first.settle_s,
+                "targets_m": targets.tolist(),
+                "pressure_pid": dict(self.config["soft_control"]["pressure"]["pid"]),
+            },
+            columns=[*COLUMNS, "pass"],
+        )
+        poses = np.column_stack([targets, np.zeros_like(targets)])
+        target = Target(name, targets, poses, np.ones(len(targets)), np.zeros(len(targets)),
+                        (np.zeros(3), np.eye(3)[0], np.eye(3)[1]))  # fmt: skip
+        counter = {"pass": 0}
+
+        def model(_poses: np.ndarray) -> np.ndarray:
+            return first.q  # the base model's open-loop commands, already computed
+
+        def plant(q: np.ndarray, _rng: np.random.Generator) -> np.ndarray:
+            k = counter["pass"]
+            counter["pass"] += 1
+            plan = self._plan_for_q(
+                name,
+                targets,
+                q,
+                pass_index=k,
+                measured=np.full((len(targets), 6), np.nan),
+                done=threading.Event(),
+            )
+            self._commands.put(("plan", run_id, plan))
+            while not plan.done.wait(0.05):
+                run = self.active_run
+                if run is None or run.id != run_id:
+                    raise _RunEnded
+            measured = plan.measured.copy()
+            # a point the camera never saw (tag lost) gets no correction on the next pass
+            missing = ~np.all(np.isfinite(measured[:, :3]), axis=1)
+            measured[missing, :3] = targets[missing]
+            return measured
+
+        def drive() -> None:
+            try:
+                result = track(
+                    model, target, plant, self.params, np.random.default_rng(0),
+                    iterations=iterations, gain=gain,
+                )  # fmt: skip
+            except _RunEnded:
+                return
+            except Exception as exc:  # e.g. a pass whose correction leaves the joint limits
+                self.close_run("fault", {**self._summary(), "fault": f"closed loop: {exc}"})
+                self.events.emit("error", self.name, f"closed-loop run {run_id}: {exc}")
+                return
+            self.close_run(
+                "completed",
+                {
+                    **self._summary(),
+                    "passes": passes,
+                    "pass_mean_error_mm": [float(e * 1e3) for e in result.iteration_errors],
+                },
+            )
+            self._commands.put(("clear",))
+
+        threading.Thread(target=drive, name=f"soft.closed_loop.{run_id}", daemon=True).start()
+        return run_id, first, passes
 
     def start_trajectory_run(self, plan: Plan, model: str, params: dict[str, Any]) -> int:
         self._ready()
@@ -364,6 +511,30 @@ class SoftRig(Rig):
         ended = self.close_run("stopped", self._summary())
         self._commands.put(("clear",))
         return ended
+
+    def workspace(self) -> dict[str, Any]:
+        """Reachable tip extents (base frame, mm) of the configured kinematics: the joint-space
+        sampling of :func:`controllers.soft.workspace.workspace_report` (``[soft.workspace]``),
+        computed once (about a second) and kept."""
+        with self._lock:
+            if self._workspace is None:
+                from controllers.soft.workspace import workspace_report
+
+                r = workspace_report(self.params)
+
+                def mm(v: tuple[float, float]) -> list[float]:
+                    return [round(v[0] * 1e3, 3), round(v[1] * 1e3, 3)]
+
+                self._workspace = {
+                    "x_mm": mm(r.x_range),
+                    "y_mm": mm(r.y_range),
+                    "z_mm": mm(r.z_range),
+                    "radial_max_mm": round(r.radial_max * 1e3, 3),
+                    "straight_z_mm": mm(r.straight_z_range),
+                    "samples": r.samples,
+                    "ik_tolerance_mm": self.ik_tolerance_m * 1e3,
+                }
+            return self._workspace
 
     @property
     def plan_targets(self) -> np.ndarray | None:
@@ -414,23 +585,28 @@ class SoftRig(Rig):
         if run is not None and self._recording == run.id and plan is not None:
             pos = reading.position if reading is not None else np.full(3, np.nan)
             eul = reading.euler_zyx if reading is not None else np.full(3, np.nan)
-            self.record(
-                np.concatenate(
-                    [
-                        [now - self._plan_t0, self._point],
-                        target,
-                        pos,
-                        eul,
-                        status.setpoints,
-                        status.readings,
-                    ]
-                )
-            )
+            row = [
+                [now - self._plan_t0, self._point],
+                target,
+                pos,
+                eul,
+                status.setpoints,
+                status.readings,
+            ]
+            if plan.pass_index is not None:
+                row.append([plan.pass_index])
+            self.record(np.concatenate(row))
             if reading is not None:
                 self._acc += (1.0, float(np.sum((pos - target) ** 2)))
+                if plan.measured is not None:
+                    # the pose at the end of the point's period: the one fed back
+                    plan.measured[self._point] = np.concatenate([pos, eul])
             if now - self._plan_t0 >= plan.duration_s:
-                self.close_run("completed", self._summary())
-                self._recording = None
+                if plan.done is None:
+                    self.close_run("completed", self._summary())
+                    self._recording = None
+                elif not plan.done.is_set():
+                    plan.done.set()  # the closed-loop driver sends the next pass or ends
         return self._snapshot(now, reading, status, target)
 
     def _arm_idle(self) -> dict[str, Any]:

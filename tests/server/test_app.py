@@ -13,7 +13,7 @@ from pydantic import BaseModel
 from server.app import create_app
 from server.auth import LeaseError, Leases, Tokens
 from server.rigs.base import RigBusy
-from tests.server.rig_double import VIEWER, auth, counting_factory, make_settings
+from tests.server.rig_double import VIEWER, CountingRig, auth, counting_factory, make_settings
 
 
 def _wait(pred, timeout=5.0):
@@ -290,3 +290,49 @@ def test_oversized_body_is_refused_before_parsing(client):
         headers={**auth(), "Content-Type": "application/json"},
     )
     assert r.status_code == 413 and "bytes" in r.json()["detail"]
+
+
+class _SlowSafeRig(CountingRig):
+    """Its actuators take a while to reach the safe state (a slow driver)."""
+
+    def safe(self):
+        time.sleep(0.1)
+        super().safe()
+
+
+def test_estop_is_reported_latched_only_once_every_rig_is_safe(tmp_path):
+    import threading
+
+    def factory(settings, store, events):
+        return {n: _SlowSafeRig(n, store, events) for n in ("magnetic", "soft")}
+
+    app = create_app(make_settings(tmp_path), rig_factory=factory, frontend_dir=None)
+    with TestClient(app) as c:
+        rigs = app.state.runtime.rigs
+        assert all(r.loops[f"{n}.main"].wait_cycles(5) for n, r in rigs.items())
+        pressed = {}
+        t = threading.Thread(
+            target=lambda: pressed.update(r=c.post("/api/estop", headers=auth(VIEWER)))
+        )
+        t.start()
+        seen = []
+        while t.is_alive():
+            h = c.get("/api/health", headers=auth(VIEWER)).json()
+            energised = [r.energised for r in rigs.values()]
+            seen.append((h["estop"]["latched"], h["estop"]["engaging"], h["status"]))
+            if h["estop"]["latched"]:
+                assert not any(energised) and all(h["estop"]["rigs_safe"].values())
+            time.sleep(0.005)
+        t.join()
+        assert any(engaging for _l, engaging, _s in seen)  # the window was observed
+        # the press answers only once both rigs are safe
+        body = pressed["r"].json()
+        assert pressed["r"].status_code == 200 and body["latched"] and not body["engaging"]
+        assert body["rigs_safe"] == {"magnetic": True, "soft": True}
+        assert not any(r.energised for r in rigs.values())
+        h = c.get("/api/health", headers=auth(VIEWER)).json()
+        assert h["status"] == "estop" and h["rigs"]["soft"]["estop_safe"]
+        c.post("/api/estop/reset", headers=auth())
+        h = c.get("/api/health", headers=auth(VIEWER)).json()
+        assert h["status"] == "ok" and not h["estop"]["latched"]
+        assert h["estop"]["rigs_safe"] == {"magnetic": False, "soft": False}

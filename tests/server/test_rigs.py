@@ -12,6 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.config import load_config
 from tests.server.rig_double import OPERATOR, VIEWER, auth, make_settings
 
 
@@ -184,6 +185,91 @@ def test_soft_tip_target_and_trajectory_run(rigs_client):
     )
     cmp = c.post("/api/runs/compare", json={"run_ids": [run_id, rid2]}, headers=h)
     assert cmp.status_code == 200 and len(cmp.json()["runs"]) == 2
+
+
+def test_magnetic_geometry_is_the_config_and_is_what_validation_uses(rigs_client):
+    c = rigs_client
+    g = c.get("/api/magnetic/geometry", headers=auth(VIEWER)).json()
+    cfg = load_config(environ={})
+    mag, paths = cfg["magnetic"], cfg["magnetic_control"]["paths"]
+    assert g["dish_radius_mm"] == pytest.approx(mag["dish"]["radius"] * 1e3)
+    # reach = dish − needle/2 − margin (controllers.magnetic.paths.PathLimits), by hand
+    reach = (mag["dish"]["radius"] - mag["agent"]["length"] / 2 - paths["margin"]) * 1e3
+    assert g["reach_radius_mm"] == pytest.approx(reach)
+    assert g["needle"]["length_mm"] == pytest.approx(22.0)  # the paper's 22 mm × 1 mm needle
+    assert g["needle"]["diameter_mm"] == pytest.approx(1.0)
+    assert [k["name"] for k in g["coils"]] == [k["name"] for k in mag["coils"]["coil"]]
+    for coil, entry in zip(g["coils"], mag["coils"]["coil"], strict=True):
+        np.testing.assert_allclose(coil["centre_mm"], np.asarray(entry["centre"]) * 1e3)
+        assert coil["r_outer_mm"] == pytest.approx(49.0) and coil["length_mm"] == 60.0  # Ø98×60
+    assert g["current_limits"] == {
+        "per_coil_a": mag["limits"]["per_coil"],
+        "supply_a": mag["limits"]["supply"],
+    }
+    assert g["speed"]["max_mm_s"] == pytest.approx(paths["max_speed"] * 1e3)
+    assert g["speed"]["default_mm_s"] == pytest.approx(paths["speed"]["default"] * 1e3)
+    # the console validates against these numbers: the server draws the line at the same place
+    h = op(c, "magnetic")
+    r_in, r_out = g["reach_radius_mm"] - 0.2, g["reach_radius_mm"] + 0.2
+    tgt = {"x_mm": r_out / np.sqrt(2), "y_mm": r_out / np.sqrt(2), "heading_deg": 0}
+    assert c.put("/api/magnetic/target", json=tgt, headers=h).status_code == 422
+    tgt = {"x_mm": r_in / np.sqrt(2), "y_mm": r_in / np.sqrt(2), "heading_deg": 0}
+    assert c.put("/api/magnetic/target", json=tgt, headers=h).status_code == 200
+    wp = [{"x_mm": 0, "y_mm": 0, "heading_deg": 0}, {"x_mm": 5, "y_mm": 0, "heading_deg": 0}]
+    too_fast = {"waypoints": wp, "speed_mm_s": g["speed"]["max_mm_s"] * 1.05}
+    r = c.post("/api/magnetic/runs", json=too_fast, headers=h)
+    assert r.status_code == 422 and "speed" in r.json()["detail"], r.text
+
+
+def test_soft_workspace_bounds_the_kinematics(rigs_client):
+    from controllers.soft.arm import arm_params_from_config
+    from controllers.soft.pcc import forward
+    from controllers.soft.workspace import sample_joints
+
+    c = rigs_client
+    ws = c.get("/api/soft/workspace", headers=auth(VIEWER)).json()
+    params = arm_params_from_config(load_config(environ={})["soft"])
+    # the straight arm spans the summed bellows ranges (C1 255–355 mm + C2 138–389 mm)
+    assert ws["straight_z_mm"] == pytest.approx([393.0, 744.0])
+    # an independent sample of the joint space (another seed) lies inside the box
+    tips = forward(sample_joints(params, 2000, np.random.default_rng(12345)))[:, :3, 3] * 1e3
+    for k, axis in enumerate(("x_mm", "y_mm", "z_mm")):
+        lo, hi = ws[axis]
+        assert lo < hi
+        assert np.all(tips[:, k] >= lo - 5) and np.all(tips[:, k] <= hi + 5), axis
+        assert tips[:, k].max() > hi - 0.15 * (hi - lo)  # and the box is not loose
+    # a tip target beyond the box is refused, with the reach in the message
+    body = {"x_mm": ws["x_mm"][1] + 100, "y_mm": 0, "z_mm": 400}
+    r = c.put("/api/soft/tip_target", json=body, headers=op(c, "soft"))
+    assert r.status_code == 422 and "workspace" in r.json()["detail"]
+
+
+def test_live_ws_messages_validate_against_their_models(rigs_client):
+    from server.api import ws_models
+
+    c = rigs_client
+    schema = c.get("/api/schema/ws", headers=auth(VIEWER)).json()["streams"]
+    assert set(schema) == {"/ws/magnetic", "/ws/soft", "/ws/events", "/ws/jobs"}
+    assert "state" in schema["/ws/soft"]["properties"]
+    spec = c.get("/openapi.json").json()
+    for name in ("MagneticStateMessage", "SoftStateMessage", "EventsMessage", "JobsMessage"):
+        assert name in spec["components"]["schemas"]
+    for path, model in ws_models.WS_MESSAGES.items():
+        if path == "/ws/jobs":
+            continue
+        with c.websocket_connect(f"{path}?token={VIEWER}") as ws:
+            for _ in range(3 if path != "/ws/events" else 1):
+                msg = ws.receive_json()
+                model.model_validate(msg)  # raises on a missing, extra or mistyped field
+                assert msg["type"] in ("state", "events")
+    # a job's progress message
+    params = {"model": "dipole", "pitch_mm": 10, "heading_step_deg": 30}
+    r = c.post("/api/jobs", json={"kind": "singularity_map", "params": params}, headers=auth())
+    assert r.status_code < 300, r.text
+    with c.websocket_connect(f"/ws/jobs?token={VIEWER}") as ws:
+        msg = ws.receive_json()
+    ws_models.JobsMessage.model_validate(msg)
+    assert r.json()["id"] in [j["id"] for j in msg["jobs"]]
 
 
 def test_commands_need_the_lease_and_the_operator(rigs_client):

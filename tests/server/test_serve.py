@@ -116,18 +116,48 @@ def test_a_rig_switched_off_answers_503(tmp_path):
         assert c.get("/api/health", headers=auth(VIEWER)).json()["rigs_off"] == ["magnetic"]
 
 
+def _check_cameras_frame_the_rigs(app, cameras, scenes):
+    """Every rig's outline lies inside its scene camera's view cone and spans a good part of it
+    (projection by hand: angles from the camera's optical axis)."""
+    from controllers.magnetic.coils import coils_from_config
+    from server.viser_scenes import CAMERA_FOV_RAD, MAGNETIC_OFFSET, MAGNETIC_SCALE
+
+    def angles(cam, pts):
+        pos, look = np.array(cam["position"]), np.array(cam["look_at"])
+        axis = (look - pos) / np.linalg.norm(look - pos)
+        rays = pts - pos
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        return np.arccos(np.clip(rays @ axis, -1, 1)), rays
+
+    rigs = app.state.runtime.rigs
+    coils = coils_from_config(rigs["magnetic"].config["magnetic"]["coils"])
+    rig_pts = np.array([c.centre + s * c.axis * c.length / 2 for c in coils for s in (-1, 1)])
+    # dish frame (z up) → world (+y up): (x, y, z) → (x, z, −y), scaled and offset
+    mag = np.asarray(MAGNETIC_OFFSET) + MAGNETIC_SCALE * rig_pts[:, [0, 2, 1]] * (1, 1, -1)
+    reach = float(np.sum(rigs["soft"].params.limits.length_max))
+    soft = np.array([[0, 0, 0], [0, 0, reach], [0.6 * reach, 0, 0.4 * reach]])
+    for name, pts in (("/magnetic", mag), ("/soft", soft), ("/", np.vstack([mag, soft]))):
+        off_axis, rays = angles(cameras[name], pts)
+        assert np.all(off_axis < CAMERA_FOV_RAD / 2), name  # all in view
+        span = np.arccos(np.clip(rays @ rays.T, -1, 1)).max()
+        assert span > 0.4 * CAMERA_FOV_RAD, (name, span)  # and not a speck in the middle
+    assert list(scenes.server.initial_camera.position) == cameras["/"]["position"]
+
+
 def test_viser_scenes_are_created_once_and_follow_the_snapshots(tmp_path):
     s = make_settings(tmp_path, viser_enabled=True, viser_port=_free_port(), viser_update_hz=50.0)
     app = create_app(s, frontend_dir=None)
     with TestClient(app) as c:
         scenes = app.state.runtime.extras["viser"]
         h = c.get("/api/health", headers=auth(VIEWER)).json()
+        cameras = h["viser"].pop("cameras")
         assert h["viser"] == {
             "enabled": True,
             "host": "127.0.0.1",
             "port": scenes.port,
             "scenes": ["/soft", "/magnetic"],
         }
+        _check_cameras_frame_the_rigs(app, cameras, scenes)
         assert httpx.get(f"http://127.0.0.1:{scenes.port}/", timeout=10).status_code == 200
         backbone = scenes.backbone
         deadline = time.monotonic() + 10

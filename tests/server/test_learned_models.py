@@ -1,0 +1,138 @@
+"""The soft rig's learned models on the live path: a tiny checkpoint trained here (the
+experiment's own dataset, training and checkpoint functions), the server pointed at it, short
+trajectories run through the API with ``pure_nn``, ``hybrid`` and ``closed_loop``; and the clear
+refusals when a checkpoint is missing, unreadable or trained for another configuration."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from controllers.soft.training import InverseNet
+from server.app import create_app
+from server.experiments.soft import save_checkpoint, train_models
+from server.experiments.soft_dataset import generate_dataset
+from tests.server.rig_double import OPERATOR, VIEWER, auth, make_settings
+
+# Near the paper shapes' centre (soft_learning.shapes.centre), well inside the workspace.
+POINTS = [{"x_mm": x, "y_mm": -100.0, "z_mm": 430.0} for x in (-10.0, 0.0, 10.0)]
+
+
+def _tiny_config(config):
+    cfg = copy.deepcopy(dict(config))
+    cfg["soft_learning"]["network"]["hidden"] = [16, 16]
+    cfg["soft_learning"]["training"]["batch_size"] = 16
+    cfg["soft_learning"]["experiment"]["closed_loop_iterations"] = 2
+    return cfg
+
+
+def _app(tmp_path, checkpoint_dir, config=None):
+    s = make_settings(tmp_path)
+    s = s.model_copy(
+        update={
+            "config": _tiny_config(s.config) if config is None else config,
+            "rigs": s.rigs.model_copy(
+                update={
+                    "magnetic": "off",
+                    "soft_checkpoint_dir": str(checkpoint_dir),
+                    "soft_settle_s": 0.3,
+                }
+            ),
+        }
+    )
+    return create_app(s, frontend_dir=None)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """pure_nn.pt and hybrid.pt trained for a few epochs on 64 samples of the twin."""
+    root = tmp_path_factory.mktemp("learned")
+    cfg = _tiny_config(make_settings(root).config)
+    torch.manual_seed(0)
+    dataset = generate_dataset(cfg, samples=64, seed=1)
+    result = train_models(dataset, cfg, epochs=3)
+    for name, res in result.results.items():
+        save_checkpoint(
+            root / "ckpt" / f"{name}.pt",
+            name,
+            res,
+            prior_kind=result.prior_kind,
+            space=str(cfg["soft_learning"]["network"]["space"]),
+            dataset=dataset,
+            config_hash="test",
+        )
+    return root
+
+
+def _run(c, lease, body, timeout=30.0):
+    r = c.post("/api/soft/runs", json=body, headers=auth(OPERATOR, lease))
+    assert r.status_code == 201, r.text
+    run_id = r.json()["run_id"]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        meta = c.get(f"/api/runs/{run_id}", headers=auth(VIEWER)).json()
+        if meta["outcome"] != "running":
+            return r.json(), meta
+        time.sleep(0.05)
+    raise AssertionError(f"run {run_id} did not end in {timeout} s")
+
+
+def test_trained_models_run_live_trajectories(trained, tmp_path):
+    app = _app(tmp_path, trained / "ckpt")
+    with TestClient(app) as c:
+        names = c.get("/api/soft/models", headers=auth(VIEWER)).json()["models"]
+        assert names == ["cc", "pure_nn", "hybrid", "closed_loop"]
+        lease = c.post("/api/leases/soft", headers=auth()).json()["lease_id"]
+        for model in ("pure_nn", "hybrid"):
+            started, meta = _run(c, lease, {"points": POINTS, "model": model})
+            assert meta["outcome"] == "completed" and meta["model"] == model
+            assert meta["n_samples"] >= 3 and meta["summary"]["samples_scored"] >= 3
+        # closed loop from the hybrid: 1 + closed_loop_iterations passes of the same points
+        started, meta = _run(
+            c, lease, {"points": POINTS, "model": "closed_loop", "base_model": "hybrid"}
+        )
+        assert meta["outcome"] == "completed", meta
+        assert started["duration_s"] == pytest.approx(3 * (3 * 0.1 + 0.3))
+        assert meta["params"]["base_model"] == "hybrid" and meta["params"]["passes"] == 3
+        errors = meta["summary"]["pass_mean_error_mm"]
+        assert len(errors) == 3 and all(np.isfinite(errors))
+        samples = c.get(f"/api/runs/{meta['id']}/samples", headers=auth(VIEWER)).json()
+        rows = np.asarray(samples["samples"], float)
+        passes = rows[:, samples["columns"].index("pass")]
+        assert set(np.unique(passes).astype(int)) == {0, 1, 2}
+        # the feedback removes most of what the barely trained network missed
+        assert errors[-1] < errors[0], errors
+
+
+def test_missing_unreadable_or_foreign_checkpoints_are_clear_4xx_or_503(trained, tmp_path):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    # pure_nn.pt: a network for another configuration (pose → 3 numbers, not CC's 6)
+    good = torch.load(trained / "ckpt" / "pure_nn.pt", weights_only=True)
+    net = InverseNet([16, 16], n_in=6, n_out=3)
+    torch.save({"state_dict": net.state_dict(), "metadata": {**good["metadata"], "n_out": 3}},
+               ckpt / "pure_nn.pt")  # fmt: skip
+    (ckpt / "hybrid.pt").write_bytes(b"not a torch file")
+    app = _app(tmp_path, ckpt)
+    with TestClient(app) as c:
+        lease = c.post("/api/leases/soft", headers=auth()).json()["lease_id"]
+        h = auth(OPERATOR, lease)
+        r = c.post("/api/soft/runs", json={"points": POINTS, "model": "pure_nn"}, headers=h)
+        assert r.status_code == 409 and "different configuration" in r.json()["detail"], r.text
+        r = c.post("/api/soft/runs", json={"points": POINTS, "model": "hybrid"}, headers=h)
+        assert r.status_code == 409 and "not usable" in r.json()["detail"], r.text
+        body = {"points": POINTS, "model": "closed_loop", "base_model": "hybrid"}
+        r = c.post("/api/soft/runs", json=body, headers=h)
+        assert r.status_code == 409, r.text
+        (ckpt / "hybrid.pt").unlink()
+        r = c.post("/api/soft/runs", json={"points": POINTS, "model": "hybrid"}, headers=h)
+        assert r.status_code == 503 and "no checkpoint" in r.json()["detail"], r.text
+        # nothing was started by any refusal
+        assert c.get("/api/runs", headers=auth(VIEWER)).json() == []
+        # without a trained hybrid, closed loop starts from CC
+        assert app.state.runtime.rigs["soft"].default_base_model() == "cc"
