@@ -10,7 +10,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from server.app import create_app
-from tests.hw.emulators import BridgeEmulator, STSEmulator
+from tests.hw.emulators import BridgeEmulator, RoboClawEmulator, STSEmulator
 from tests.server.rig_double import VIEWER, auth, make_settings
 
 
@@ -64,3 +64,82 @@ def test_soft_rig_in_hw_mode_runs_its_loops_and_estops_the_bridge(tmp_path):
     finally:
         bridge.close()
         bus.close()
+
+
+def _needle_video(path, config, n_frames):
+    """A replayed top-camera recording: the twin's renderer draws the needle at rest at
+    (5, 0) mm, heading 0.3 rad (640 × 512 px at 4.8 px/mm keeps the file and decoding small)."""
+    import copy
+
+    from server.sim.magnetic.camera import CameraParams, Renderer
+
+    cfg = copy.deepcopy(dict(config))
+    cfg["magnetic_sim"]["camera"].update(width=640, height=512, px_per_mm=4.8)
+    params = CameraParams.from_config(cfg)
+    frame = Renderer(params, np.random.default_rng(0)).render(np.array([0.005, 0.0]), 0.3)
+    writer = cv2.VideoWriter(
+        str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, (params.width, params.height)
+    )
+    for _ in range(n_frames):
+        writer.write(frame)
+    writer.release()
+    return str(path)
+
+
+def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_path):
+    boards = RoboClawEmulator()
+    try:
+        s = make_settings(tmp_path)
+        video = _needle_video(tmp_path / "top.avi", s.config, 1500)
+        cfg = dict(s.config)
+        hw = {**cfg["hardware"]["magnetic"], "port": boards.path, "camera_source": video}
+        cfg["hardware"] = {**cfg["hardware"], "magnetic": hw}
+        s = s.model_copy(
+            update={
+                "config": cfg,
+                "rigs": s.rigs.model_copy(
+                    update={
+                        "magnetic": "hw",
+                        "soft": "off",
+                        "magnetic_models": ["dipole"],
+                        "magnetic_model": "dipole",
+                    }
+                ),
+            }
+        )
+        app = create_app(s, frontend_dir=None)
+        with TestClient(app) as c:
+            h = c.get("/api/health", headers=auth(VIEWER)).json()
+            assert h["rigs"]["magnetic"]["mode"] == "hw" and h["rigs_off"] == ["soft"]
+            rig = app.state.runtime.rigs["magnetic"]
+            assert rig.loops["magnetic.control"].wait_cycles(5)
+            st = c.get("/api/magnetic/state", headers=auth(VIEWER)).json()["state"]
+            # the recording's needle, localised from the replayed frames; no twin behind it
+            assert st["found"] and st["true"] is None
+            assert abs(st["measured"]["x_mm"] - 5.0) < 0.5 and abs(st["measured"]["y_mm"]) < 0.5
+            lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+            r = c.put(
+                "/api/magnetic/target",
+                json={"x_mm": 0, "y_mm": 0, "heading_deg": 17},
+                headers=auth(lease=lease),
+            )
+            assert r.status_code == 200, r.text
+            # 5 mm off target: the PID asks for force, the boards receive non-zero duties
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and not any(
+                d for v in boards.duties.values() for d in v
+            ):
+                time.sleep(0.01)
+            duties = [d for a in (0x80, 0x81) for d in boards.duties[a]]
+            assert any(duties), duties
+            st = c.get("/api/magnetic/state", headers=auth(VIEWER)).json()["state"]
+            assert st["energised"] and any(st["duties"])
+            # the channels map coil k → (board, motor) of [hardware.magnetic] channels
+            assert max(abs(d) for d in duties) <= rig.devices.drivers.duty_max
+            e = c.post("/api/estop", json={"reason": "hw test"}, headers=auth(VIEWER))
+            assert e.status_code == 200 and e.json()["latched"]
+            assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}  # coils at zero current
+            time.sleep(0.1)
+            assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}  # and they stay there
+    finally:
+        boards.close()
