@@ -30,7 +30,6 @@ from controllers.magnetic.coils import coils_from_config
 from controllers.magnetic.singularity import disc_grid
 from server.runtime import Runtime
 
-MAGNETIC_SCALE = 6.0  # drawing scale of the magnetic scene (a display choice, not physics)
 MAGNETIC_OFFSET = (0.0, 0.35, 0.9)  # where the magnetic scene sits in the world, m
 FIELD_PITCH_M = 0.005  # field arrows / heat-map nodes every 5 mm
 FIELD_EVERY = 5  # field drawn every 5th update (it costs a model evaluation)
@@ -158,9 +157,12 @@ class ViserScenes:
             visible=False,
         )
         self._soft_path_key: int | None = None
-        # The arm hangs along +z from its base; fully bent it sweeps |x|, |y| up to its length.
+        # The arm extends along +z from its base (gravity −y); a sphere of 0.65 of its longest
+        # length about the middle of the straight arm holds the base, the straight tip and the
+        # poses it bends to at its usual lengths (controllers.soft.workspace).
         reach = float(np.sum(self.runtime.rigs["soft"].params.limits.length_max))
-        self.cameras["/soft"] = _camera((0.0, -0.25 * reach, 0.5 * reach), reach, (1.0, 0.35, 0.5))
+        centre = (0.0, -0.1 * reach, 0.5 * reach)
+        self.cameras["/soft"] = _camera(centre, 0.65 * reach, (1.0, 0.35, 0.5))
 
     def _make_magnetic(self) -> None:
         sc = self.server.scene
@@ -170,7 +172,12 @@ class ViserScenes:
         # dish frame: z up in the rig → world +y (rotation −90° about x)
         q = (float(np.cos(-np.pi / 4)), float(np.sin(-np.pi / 4)), 0.0, 0.0)
         sc.add_frame(
-            "/magnetic", show_axes=False, position=MAGNETIC_OFFSET, wxyz=q, scale=MAGNETIC_SCALE
+            # (a frame's ``scale`` sizes only its own axes in the viser client, not its children:
+            # the rig is drawn at its true size and its camera comes close instead)
+            "/magnetic",
+            show_axes=False,
+            position=MAGNETIC_OFFSET,
+            wxyz=q,
         )
         sc.add_label("/magnetic/label", "magnetic rig", position=(0.0, 0.0, 0.02))
         radius = float(cfg["dish"]["radius"])
@@ -214,9 +221,7 @@ class ViserScenes:
         self._mag_path_key: int | None = None
         coils = coils_from_config(cfg["coils"])
         extent = max(float(np.linalg.norm(c.centre)) + c.length / 2 for c in coils)
-        self.cameras["/magnetic"] = _camera(
-            MAGNETIC_OFFSET, extent * MAGNETIC_SCALE, (0.0, 1.0, 0.45)
-        )
+        self.cameras["/magnetic"] = _camera(MAGNETIC_OFFSET, extent, (0.0, 1.0, 0.45))
         self.field_points = disc_grid(radius, FIELD_PITCH_M)
         n = len(self.field_points)
         base = np.column_stack([self.field_points, np.zeros(n)])

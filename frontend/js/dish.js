@@ -7,7 +7,9 @@ const BG = "#0c1116";
 export class DishView {
   constructor(canvas, geometry) {
     this.canvas = canvas;
-    this.geometry = geometry; // {dish_radius_mm, reach_radius_mm, needle_length_mm, coils: [{x_mm,y_mm,axis,label}]}
+    // {dish_radius_mm, reach_radius_mm, needle_length_mm, needle_diameter_mm,
+    //  coils: [{label, centre_mm, axis, r_inner_mm, r_outer_mm, length_mm}]} (GET /api/magnetic/geometry)
+    this.geometry = geometry;
     this.path = []; // planned [[x_mm, y_mm], ...]
     this.pathValid = true;
     this.trail = [];
@@ -34,7 +36,9 @@ export class DishView {
   halfSpan() {
     const g = this.geometry;
     let r = g.dish_radius_mm * 1.15;
-    for (const c of g.coils || []) r = Math.max(r, Math.hypot(c.x_mm, c.y_mm) + (c.length_mm || 12) + 4);
+    for (const c of g.coils || []) {
+      r = Math.max(r, Math.hypot(c.centre_mm[0], c.centre_mm[1]) + c.length_mm / 2 + 3);
+    }
     return r;
   }
 
@@ -165,29 +169,30 @@ export class DishView {
       ctx.stroke();
       ctx.setLineDash([]);
     }
-    // coils: a block on each axis, facing the centre
+    // coils to scale: the section of each winding through the needle plane (two blocks between
+    // the bore and the outer radius, over the coil's length), the bore left open
     for (const c of g.coils || []) {
-      const d = Math.hypot(c.x_mm, c.y_mm) || 1;
-      const ux = c.x_mm / d;
-      const uy = c.y_mm / d;
-      const len = c.length_mm || 12;
-      const half = (c.radius_mm || 10) * 1.0;
-      const ax = c.x_mm + ux * len;
-      const ay = c.y_mm + uy * len;
+      const [cx, cy] = c.centre_mm;
+      const n = Math.hypot(c.axis[0], c.axis[1]) || 1;
+      const ux = c.axis[0] / n;
+      const uy = c.axis[1] / n;
+      const hl = c.length_mm / 2;
+      const corner = (a, b) => [X(cx + ux * a - uy * b), Y(cy + uy * a + ux * b)];
       ctx.fillStyle = "#5d4037";
       ctx.strokeStyle = "#bcaaa4";
-      ctx.beginPath();
-      ctx.moveTo(X(c.x_mm - uy * half), Y(c.y_mm + ux * half));
-      ctx.lineTo(X(c.x_mm + uy * half), Y(c.y_mm - ux * half));
-      ctx.lineTo(X(ax + uy * half), Y(ay - ux * half));
-      ctx.lineTo(X(ax - uy * half), Y(ay + ux * half));
-      ctx.closePath();
-      ctx.fill();
-      ctx.stroke();
+      for (const side of [1, -1]) {
+        const pts = [corner(-hl, side * c.r_inner_mm), corner(hl, side * c.r_inner_mm),
+          corner(hl, side * c.r_outer_mm), corner(-hl, side * c.r_outer_mm)];
+        ctx.beginPath();
+        pts.forEach(([px, py], i) => (i ? ctx.lineTo(px, py) : ctx.moveTo(px, py)));
+        ctx.closePath();
+        ctx.fill();
+        ctx.stroke();
+      }
       ctx.fillStyle = "#d7ccc8";
       ctx.textAlign = "center";
       ctx.textBaseline = "middle";
-      ctx.fillText(c.label || "", X(c.x_mm + ux * len * 0.5), Y(c.y_mm + uy * len * 0.5));
+      ctx.fillText(c.label || "", X(cx), Y(cy));
     }
     // axes labels
     ctx.fillStyle = "#8a96a8";
@@ -233,7 +238,7 @@ export class DishView {
       ctx.stroke();
       if (Number.isFinite(this.target.heading_deg)) {
         const a = (this.target.heading_deg * Math.PI) / 180;
-        const nl = g.needle_length_mm || g.dish_radius_mm * 0.45;
+        const nl = g.needle_length_mm;
         ctx.setLineDash([3, 3]);
         ctx.beginPath();
         ctx.moveTo(X(x - (Math.cos(a) * nl) / 2), Y(y - (Math.sin(a) * nl) / 2));
@@ -246,7 +251,7 @@ export class DishView {
     if (this.truth && Number.isFinite(this.truth.x)) {
       const { x, y } = this.truth;
       const a = ((this.truth.heading_deg || 0) * Math.PI) / 180;
-      const L = (g.needle_length_mm || g.dish_radius_mm * 0.45) / 2;
+      const L = g.needle_length_mm / 2;
       ctx.strokeStyle = "rgba(189,189,189,0.55)";
       ctx.lineWidth = 1;
       ctx.setLineDash([2, 2]);
@@ -260,10 +265,10 @@ export class DishView {
     if (this.agent && Number.isFinite(this.agent.x)) {
       const { x, y } = this.agent;
       const a = ((this.agent.heading_deg || 0) * Math.PI) / 180;
-      // Drawn to scale when the rig reports the needle's length, else as a heading bar.
-      const L = (g.needle_length_mm || g.dish_radius_mm * 0.45) / 2;
+      // To scale: the needle's length and diameter (at least 2.5 px wide so it stays visible).
+      const L = g.needle_length_mm / 2;
       ctx.strokeStyle = this.agent.found === false ? "#e57373" : "#eceff1";
-      ctx.lineWidth = Math.max(2.5, (g.needle_diameter_mm || 1) * s);
+      ctx.lineWidth = Math.max(2.5, g.needle_diameter_mm * s);
       ctx.lineCap = "round";
       ctx.beginPath();
       ctx.moveTo(X(x - Math.cos(a) * L), Y(y - Math.sin(a) * L));

@@ -1,7 +1,7 @@
-// The magnetic rig as the console needs it, from the routes the server offers: field models
-// (GET /api/magnetic/models), the standard paths (GET /api/magnetic/paths/{name}), the dish and the
-// coils' directions (read off a field map: the grid covers the dish, and each coil's field at the
-// centre points along its axis), and the live state messages of /ws/magnetic.
+// The magnetic rig as the console needs it, from the routes the server offers: the dish, reach,
+// needle, coils and limits (GET /api/magnetic/geometry, read from the server's configuration),
+// field models (GET /api/magnetic/models), the standard paths (GET /api/magnetic/paths/{name}),
+// and the live state messages of /ws/magnetic.
 
 import * as api from "./api.js";
 
@@ -15,37 +15,12 @@ function pose(obj) {
 
 const wrapDeg = (a) => (Number.isFinite(a) ? a - 360 * Math.floor((a + 180) / 360) : a);
 
-function sideOf(bx, by) {
-  if (Math.abs(bx) >= Math.abs(by)) return bx >= 0 ? "+x" : "−x";
-  return by >= 0 ? "+y" : "−y";
-}
-
 export async function magneticInfo() {
-  const [models, probe, ...paths] = await Promise.all([
+  const [geometry, models, ...paths] = await Promise.all([
+    api.get("/magnetic/geometry"),
     api.get("/magnetic/models"),
-    api.get("/magnetic/maps/field", { query: { pitch_mm: 1 } }),
     ...PATHS.map((p) => api.get(`/magnetic/paths/${p}`, { query: { samples: 400 } })),
   ]);
-  const pts = probe.points_mm;
-  let radius = 0;
-  let centre = 0;
-  let best = Infinity;
-  pts.forEach((p, i) => {
-    const r = Math.hypot(p[0], p[1]);
-    radius = Math.max(radius, r);
-    if (r < best) {
-      best = r;
-      centre = i;
-    }
-  });
-  // (The farthest 1 mm grid node lies within a pitch of the rim: the dish radius to < 1 mm.)
-  // Schematic coils: on the side their field at the centre points to, just outside the dish.
-  const coils = probe.data.b_per_a_mt[centre].map(([bx, by]) => {
-    const side = sideOf(bx, by);
-    const d = radius + 8;
-    const [x, y] = { "+x": [d, 0], "−x": [-d, 0], "+y": [0, d], "−y": [0, -d] }[side];
-    return { label: side, x_mm: x, y_mm: y, radius_mm: radius * 0.45, length_mm: radius * 0.5 };
-  });
   const pathInfo = {};
   PATHS.forEach((name, i) => {
     pathInfo[name] = {
@@ -55,8 +30,14 @@ export async function magneticInfo() {
     };
   });
   return {
-    dish_radius_mm: radius,
-    coils,
+    dish_radius_mm: geometry.dish_radius_mm,
+    reach_radius_mm: geometry.reach_radius_mm,
+    needle_length_mm: geometry.needle.length_mm,
+    needle_diameter_mm: geometry.needle.diameter_mm,
+    // To scale: centre, axis, bore and outer radius, length (dish frame, mm).
+    coils: geometry.coils.map((c) => ({ ...c, label: c.name })),
+    current_limits: geometry.current_limits,
+    speed: geometry.speed,
     models: models.models,
     active_model: models.active,
     path_names: PATHS,

@@ -1,5 +1,6 @@
-// The soft arm as the console needs it: segments and their pressure limits, workspace extents,
-// shapes and models (GET /api/soft), and /ws/soft state messages read into one shape.
+// The soft arm as the console needs it: segments and their pressure limits, the reachable
+// workspace (GET /api/soft/workspace, from the arm's kinematics configuration), shapes and models
+// (GET /api/soft), and /ws/soft state messages read into one shape.
 
 import * as api from "./api.js";
 
@@ -15,12 +16,13 @@ function vec3(v) {
 const SHAPES = ["rectangle", "triangle", "circle", "helix", "obstacle"];
 
 // Segments and pressure limits (from the live state: the pressure loop reports its own limits),
-// models, and the paper shapes' target points. The plane views span the shapes' extents and the
-// arm's current tip, padded (the server does not report the workspace's extents).
+// models, the paper shapes' target points, and the reachable extents the plane views span and
+// drawn trajectories are checked against before they are sent.
 export async function softInfo() {
-  const [models, st, ...shapes] = await Promise.all([
+  const [models, st, ws, ...shapes] = await Promise.all([
     api.get("/soft/models"),
     api.get("/soft/state"),
+    api.get("/soft/workspace"),
     ...SHAPES.map((name) => api.get(`/soft/shapes/${name}`)),
   ]);
   const state = st.state || {};
@@ -31,20 +33,9 @@ export async function softInfo() {
   SHAPES.forEach((name, i) => {
     shapePoints[name] = shapes[i].points_mm;
   });
-  const all = Object.values(shapePoints).flat();
-  const tip = vec3(state.tip);
-  if (tip) all.push(tip);
-  if (Array.isArray(state.backbone_mm)) all.push(...state.backbone_mm.filter((p) => Array.isArray(p) && p.length >= 3));
-  const ext = [0, 1, 2].map((k) => {
-    const v = all.map((p) => p[k]).filter(Number.isFinite);
-    const lo = Math.min(...v);
-    const hi = Math.max(...v);
-    const pad = Math.max(10, 0.15 * (hi - lo));
-    return [Math.floor(lo - pad), Math.ceil(hi + pad)];
-  });
   return {
     segments: Array.from({ length: n }, (_, i) => ({ name: `C${i + 1}`, pmin: limits[0], pmax: limits[1] })),
-    workspace: { x: ext[0], y: ext[1], z: ext[2] },
+    workspace: { x: ws.x_mm, y: ws.y_mm, z: ws.z_mm, radial_max: ws.radial_max_mm },
     shapes: SHAPES,
     shapePoints,
     models: models.models,
@@ -53,6 +44,17 @@ export async function softInfo() {
       pressures: (pressure.measured_kpa || []).map((v) => (v === null ? NaN : v)),
     },
   };
+}
+
+// A point (x, y, z) mm outside the reachable extents: the reason, else null.
+export function outsideWorkspace(ws, p) {
+  for (const [k, name] of ["x", "y", "z"].entries()) {
+    const [lo, hi] = ws[name];
+    if (!(p[k] >= lo && p[k] <= hi)) return `${name} ${p[k].toFixed(1)} mm is outside the reachable ${lo.toFixed(0)}…${hi.toFixed(0)} mm`;
+  }
+  const r = Math.hypot(p[0], p[1]);
+  if (ws.radial_max && r > ws.radial_max) return `${r.toFixed(1)} mm from the arm's axis is beyond its reach (${ws.radial_max.toFixed(0)} mm)`;
+  return null;
 }
 
 // One state message of /ws/soft (mm, kPa, s).

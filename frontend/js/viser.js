@@ -12,9 +12,22 @@ export function viserUrl(health) {
   return `${window.location.protocol}//${shown}:${health.viser.port}/`;
 }
 
-// A frame holding the viser client, or a note saying why there is none.
-export function viserFrame(health, title, id) {
+// The viser client opened on a scene: the server's initial camera for it (health.viser.cameras,
+// framing that rig) passed as viser's initialCameraPosition / initialCameraLookAt URL parameters.
+export function viserSceneUrl(health, scene) {
   const url = viserUrl(health);
+  const cam = url && scene && health.viser.cameras ? health.viser.cameras[scene] : null;
+  if (!cam) return url;
+  const q = new URLSearchParams({
+    initialCameraPosition: cam.position.join(","),
+    initialCameraLookAt: cam.look_at.join(","),
+  });
+  return `${url}?${q}`;
+}
+
+// A frame holding the viser client (on ``scene``), or a note saying why there is none.
+export function viserFrame(health, title, id, scene = null) {
+  const url = viserSceneUrl(health, scene);
   if (!url) {
     return h("p", { class: "hint", id }, "The 3D view is disabled in this server (viser_enabled = false).");
   }

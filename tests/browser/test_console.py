@@ -256,20 +256,50 @@ def test_a_viewer_sees_everything_commands_nothing_but_can_press_the_estop(brows
     assert not errors
 
 
-def test_uploaded_waypoints_beyond_the_reach_are_refused_with_the_servers_reason(console, tmp_path):
+def test_paths_beyond_the_reach_or_too_fast_are_refused_in_the_page(console, server, tmp_path):
+    """The page checks against GET /api/magnetic/geometry (the numbers the server validates
+    with): a waypoint inside the dish but beyond the needle's reach, or a speed above the
+    configured maximum, is refused before anything is sent."""
     page = console.page
+    geo = server.api("GET", "/magnetic/geometry")
     console.goto("magnetic")
-    # Inside the dish (the page's own check passes) but beyond the needle's reachable disc.
+    sent = []
+    page.on("request", lambda r: sent.append(r.url) if "/api/magnetic/runs" in r.url else None)
+    beyond = (geo["reach_radius_mm"] + geo["dish_radius_mm"]) / 2  # in the dish, out of reach
     wp = tmp_path / "waypoints.csv"
-    wp.write_text("x_mm,y_mm,heading_deg\n-36,0,0\n0,0,0\n")
+    wp.write_text(f"x_mm,y_mm,heading_deg\n{-beyond:.2f},0,0\n0,0,0\n")
     page.click("#mag-source button[data-value=upload]")
     page.set_input_files("#mag-file", str(wp))
+    expect(page.locator("#mag-msg")).to_contain_text("outside the reachable disc")
+    expect(page.locator("#mag-msg")).to_contain_text(f"{geo['reach_radius_mm']:.1f} mm")
+    page.click("#mag-run")
+    expect(page.locator("#mag-msg")).to_contain_text("reachable disc")
+    ok = tmp_path / "inside.csv"  # (a new file: the input fires no change for the same one)
+    ok.write_text("x_mm,y_mm,heading_deg\n-5,0,0\n5,0,0\n")
+    page.set_input_files("#mag-file", str(ok))
     expect(page.locator("#mag-msg")).to_contain_text("2 waypoints loaded")
-    console.allow(r"status of 4\d\d")
-    with page.expect_response(re.compile(r"/api/magnetic/runs$")) as info:
-        page.click("#mag-run")
-    resp = info.value
-    assert 400 <= resp.status < 500
-    expect(page.locator("#mag-msg")).to_have_text(resp.json()["detail"])
-    expect(page.locator("#mag-run")).to_be_enabled()
+    page.fill("#mag-speed", f"{geo['speed']['max_mm_s'] * 1.5:g}")
+    page.click("#mag-run")
+    expect(page.locator("#mag-msg")).to_contain_text("speed (mm/s) must be")
+    page.wait_for_timeout(200)
+    assert not sent
+    limits = page.locator("#mag-speed-limits")
+    expect(limits).to_contain_text(f"{geo['speed']['max_mm_s']:.1f} mm/s")
+    page.fill("#mag-speed", f"{geo['speed']['default_mm_s']:g}")
     page.click("#mag-source button[data-value=draw]")
+
+
+def test_pages_use_the_servers_geometry_models_and_cameras(console, server):
+    page = console.page
+    console.goto("overview")
+    with page.expect_request(re.compile(r"/api/magnetic/geometry$")):
+        console.goto("magnetic")
+    console.goto("overview")
+    with page.expect_request(re.compile(r"/api/soft/workspace$")):
+        console.goto("soft")
+    options = page.locator("#soft-model option").evaluate_all("os => os.map(o => o.value)")
+    assert "closed_loop" in options
+    cameras = server.api("GET", "/health")["viser"]["cameras"]
+    src = page.locator("#soft-viser").get_attribute("src")
+    pos = ",".join(str(v) for v in cameras["/soft"]["position"])
+    assert "initialCameraPosition=" + pos.replace(",", "%2C") in src

@@ -120,7 +120,7 @@ def _check_cameras_frame_the_rigs(app, cameras, scenes):
     """Every rig's outline lies inside its scene camera's view cone and spans a good part of it
     (projection by hand: angles from the camera's optical axis)."""
     from controllers.magnetic.coils import coils_from_config
-    from server.viser_scenes import CAMERA_FOV_RAD, MAGNETIC_OFFSET, MAGNETIC_SCALE
+    from server.viser_scenes import CAMERA_FOV_RAD, MAGNETIC_OFFSET
 
     def angles(cam, pts):
         pos, look = np.array(cam["position"]), np.array(cam["look_at"])
@@ -132,8 +132,8 @@ def _check_cameras_frame_the_rigs(app, cameras, scenes):
     rigs = app.state.runtime.rigs
     coils = coils_from_config(rigs["magnetic"].config["magnetic"]["coils"])
     rig_pts = np.array([c.centre + s * c.axis * c.length / 2 for c in coils for s in (-1, 1)])
-    # dish frame (z up) → world (+y up): (x, y, z) → (x, z, −y), scaled and offset
-    mag = np.asarray(MAGNETIC_OFFSET) + MAGNETIC_SCALE * rig_pts[:, [0, 2, 1]] * (1, 1, -1)
+    # dish frame (z up) → world (+y up): (x, y, z) → (x, z, −y), offset (true size)
+    mag = np.asarray(MAGNETIC_OFFSET) + rig_pts[:, [0, 2, 1]] * (1, 1, -1)
     reach = float(np.sum(rigs["soft"].params.limits.length_max))
     soft = np.array([[0, 0, 0], [0, 0, reach], [0.6 * reach, 0, 0.4 * reach]])
     for name, pts in (("/magnetic", mag), ("/soft", soft), ("/", np.vstack([mag, soft]))):

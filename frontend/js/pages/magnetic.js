@@ -122,13 +122,14 @@ export function page(app) {
     return null; // a standard path, named
   }
 
-  // Validation in the page, before anything is sent: every waypoint inside the dish. (The server
-  // checks the tighter reachable disc itself and says so when it refuses.)
+  // Validation in the page, before anything is sent: every waypoint inside the reachable disc
+  // the server validates against (dish − needle/2 − margin, from GET /api/magnetic/geometry).
   function checkPoints(points) {
-    const r = info.dish_radius_mm;
+    const r = info.reach_radius_mm;
     for (const [x, y] of points) {
       if (Math.hypot(x, y) > r + 1e-9) {
-        throw new Error(`waypoint (${x.toFixed(1)}, ${y.toFixed(1)}) mm is outside the dish (radius ${r.toFixed(1)} mm)`);
+        throw new Error(`waypoint (${x.toFixed(1)}, ${y.toFixed(1)}) mm is outside the reachable disc ` +
+          `(radius ${r.toFixed(1)} mm: the ${(2 * info.dish_radius_mm).toFixed(0)} mm dish less half the needle and the margin)`);
       }
     }
   }
@@ -149,7 +150,7 @@ export function page(app) {
   }
 
   function runRequests() {
-    const speed = readNumber(inputs.speed, "speed (mm/s)", { min: 0.1, max: 1000 });
+    const speed = readNumber(inputs.speed, "speed (mm/s)", { min: 0.1, max: info.speed.max_mm_s });
     const trials = readNumber(inputs.trials, "trials", { min: 1, max: 20, integer: true });
     const wp = currentWaypoints();
     if (wp) checkPoints(wp);
@@ -358,7 +359,8 @@ export function page(app) {
       };
       const mk = (label, el) => h("label", { class: "inline" }, label, el);
       inputs = {
-        speed: h("input", { type: "number", id: "mag-speed", step: "0.5", value: 5, min: 0.1, dataset: { cmd: "magnetic" } }),
+        speed: h("input", { type: "number", id: "mag-speed", step: "0.5", value: info.speed.default_mm_s, min: 0.1,
+          max: info.speed.max_mm_s, dataset: { cmd: "magnetic" } }),
         trials: h("input", { type: "number", id: "mag-trials", step: "1", value: 1, min: 1, max: 20, dataset: { cmd: "magnetic" } }),
         headingMode: h("select", { id: "mag-heading-mode" }, h("option", { value: "tangent" }, "along the path"), h("option", { value: "fixed" }, "fixed")),
         heading: h("input", { type: "number", id: "mag-heading", step: "5", value: 45, min: -180, max: 180 }),
@@ -446,7 +448,10 @@ export function page(app) {
             h("fieldset", {}, h("legend", {}, "path"), source.el, drawOpts, uploadOpts),
             h("fieldset", {}, h("legend", {}, "model"), modelSel.el),
             h("div", { class: "row" }, mk("speed (mm/s)", inputs.speed),
-              h("span", { class: "limits" }, "max. set by the server"), mk("trials", inputs.trials)),
+              h("span", { class: "limits", id: "mag-speed-limits" },
+                `≤ ${fmt(info.speed.max_mm_s, 1)} mm/s · reach r ≤ ${fmt(info.reach_radius_mm, 1)} mm · ` +
+                `≤ ${fmt(info.current_limits.per_coil_a, 1)} A per coil, ${fmt(info.current_limits.supply_a, 0)} A total`),
+              mk("trials", inputs.trials)),
             h("div", { class: "row" }, runBtn, stopBtn, h("span", { class: "spacer" }), holdBtn), seqMsg, msg),
           h("section", { class: "panel stack" }, h("h2", {}, "Model maps"),
             mapSel.el,
@@ -457,7 +462,7 @@ export function page(app) {
         h("section", { class: "panel" }, h("h3", {}, "Position error (mm)"), errCanvas),
         h("section", { class: "panel" }, h("h3", {}, `Coil currents (A) — solid: commanded, dashed: measured`), curCanvas)),
       h("details", { class: "panel", style: "margin-top:12px", id: "mag-3d" }, h("summary", {}, "3D view (viser)"),
-        viserFrame(app.health, "viser 3D view of the magnetic rig", "mag-viser")));
+        viserFrame(app.health, "viser 3D view of the magnetic rig", "mag-viser", "/magnetic")));
       errPlot = new TimePlot(errCanvas, ["error"], { yLabel: "error (mm)", yMin0: true, windowS: 30 });
       const names = [...info.coils.map((c) => `${c.label} cmd`), ...info.coils.map((c) => `${c.label} meas`)];
       curPlot = new TimePlot(curCanvas, names, {

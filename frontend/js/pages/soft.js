@@ -5,7 +5,7 @@
 
 import * as api from "../api.js";
 import { COLORS, LinePlot, TimePlot } from "../plot.js";
-import { readSoft, softInfo } from "../soft_data.js";
+import { outsideWorkspace, readSoft, softInfo } from "../soft_data.js";
 import { clear, fmt, h, readNumber, say, segmented } from "../ui.js";
 import { viserFrame } from "../viser.js";
 
@@ -14,6 +14,11 @@ const AXIS = { x: 0, y: 1, z: 2 };
 const MODEL_LABELS = {
   nn: "pure NN", pure_nn: "pure NN", hybrid: "hybrid (CC + NN)", cc: "CC model (IK)",
   closed_loop: "closed loop", cl: "closed loop",
+};
+
+const MODEL_HINTS = {
+  closed_loop: "camera feedback: the path is run again and again in one run, each pass's commands corrected " +
+    "from the tip positions the camera measured on the pass before (starts from the hybrid when trained, else CC)",
 };
 
 export function page(app) {
@@ -59,7 +64,7 @@ export function page(app) {
     const [ra, rb] = ranges();
     const series = [];
     if (ra && rb) {
-      series.push({ name: "targets' extent", color: "#546e7a", dash: [3, 3], width: 1,
+      series.push({ name: "reachable extent", color: "#546e7a", dash: [3, 3], width: 1,
         x: [ra[0], ra[1], ra[1], ra[0], ra[0]], y: [rb[0], rb[0], rb[1], rb[1], rb[0]] });
     }
     if (drawn.length) series.push({ name: "trajectory", color: "#ffb74d", width: 2, x: drawn.map((p) => p[0]), y: drawn.map((p) => p[1]) });
@@ -81,7 +86,7 @@ export function page(app) {
     planePlot.opts.xLabel = `${a} (mm)`;
     planePlot.opts.yLabel = `${b} (mm)`;
     if (ra && rb) {
-      // The view holds the targets' extent and wherever the arm is now.
+      // The view holds the reachable extent (GET /api/soft/workspace) and wherever the arm is now.
       const live = [...(backbone || []), ...(tip ? [tip] : [])];
       const span = (r, k) => [Math.min(r[0], ...live.map((p) => p[k])), Math.max(r[1], ...live.map((p) => p[k]))];
       const [xa, xb] = span(ra, AXIS[a]);
@@ -156,7 +161,7 @@ export function page(app) {
     if (!ra || !rb) return;
     for (const [u, v] of drawn) {
       if (u < ra[0] || u > ra[1] || v < rb[0] || v > rb[1]) {
-        throw new Error(`point (${u.toFixed(1)}, ${v.toFixed(1)}) mm is outside the workspace extents of the ${plane.value()} plane`);
+        throw new Error(`point (${u.toFixed(1)}, ${v.toFixed(1)}) mm is outside the reachable extents of the ${plane.value()} plane`);
       }
     }
   }
@@ -167,13 +172,18 @@ export function page(app) {
     const rc = info.workspace[c];
     const d = readNumber(depth, `${c}`, rc ? { min: rc[0], max: rc[1] } : {});
     const step = Math.max(1, Math.ceil(drawn.length / 200));
-    return drawn.filter((_, i) => i % step === 0).map(([u, v]) => {
+    const pts = drawn.filter((_, i) => i % step === 0).map(([u, v]) => {
       const p = [0, 0, 0];
       p[AXIS[a]] = u;
       p[AXIS[b]] = v;
       p[AXIS[c]] = d;
       return p;
     });
+    for (const p of pts) {
+      const why = outsideWorkspace(info.workspace, p);
+      if (why) throw new Error(`point (${p.map((v) => v.toFixed(1)).join(", ")}) mm: ${why}`);
+    }
+    return pts;
   }
 
   async function setPressures() {
@@ -376,7 +386,7 @@ export function page(app) {
         () => { if (shape.value() !== "draw") { drawn = []; fitPlaneToShape(); } redrawPlane(); });
       shape.el.id = "soft-shape";
       modelSel = h("select", { id: "soft-model", "aria-label": "model" },
-        info.models.map((m) => h("option", { value: m }, MODEL_LABELS[m] || m)));
+        info.models.map((m) => h("option", { value: m, title: MODEL_HINTS[m] || "" }, MODEL_LABELS[m] || m)));
       depth = h("input", { type: "number", id: "soft-depth", step: 1, value: 0 });
       const planeCanvas = h("canvas", { class: "plane", id: "soft-plane-canvas", "aria-label": "workspace plane; drag to draw a trajectory" });
       const pCanvas = h("canvas", { class: "plot", id: "soft-pressure-plot" });
@@ -418,7 +428,7 @@ export function page(app) {
               h("button", { type: "button", dataset: { cmd: "soft" }, onclick: sendTip }, "Go (IK)")),
             msgC)),
         h("details", { class: "panel", style: "margin-top:12px", id: "soft-3d" }, h("summary", {}, "3D view (viser)"),
-          viserFrame(app.health, "viser 3D view of the soft arm", "soft-viser")),
+          viserFrame(app.health, "viser 3D view of the soft arm", "soft-viser", "/soft")),
       );
       const n = info.segments.length;
       pPlot = new TimePlot(pCanvas, [...info.segments.map((s) => `${s.name}`), ...info.segments.map(() => "")], {

@@ -2,13 +2,13 @@
 // coils, dish, agent and the model's field arrows and heat maps), embedded from viser's port.
 
 import { h } from "../ui.js";
-import { viserFrame, viserUrl } from "../viser.js";
+import { viserFrame, viserSceneUrl } from "../viser.js";
 
 export function page(app) {
   return {
     mount(view) {
       const health = app.health;
-      const url = viserUrl(health);
+      const url = viserSceneUrl(health, "/");
       const scenes = (health && health.viser && health.viser.scenes) || [];
       view.append(
         h("section", { class: "panel" },
@@ -18,7 +18,7 @@ export function page(app) {
           h("p", { class: "hint" },
             "Live viser scene of both rigs, updated from the loops' snapshots. Drag to orbit, scroll to zoom. " +
               "Viser has no login of its own and listens on localhost unless configured otherwise."),
-          viserFrame(health, "viser 3D view of the rigs", "viser-frame")),
+          viserFrame(health, "viser 3D view of the rigs", "viser-frame", "/")),
       );
     },
     unmount() {},
