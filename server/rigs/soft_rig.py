@@ -326,10 +326,15 @@ class SoftRig(Rig):
             return q_cc
         if model not in MODELS:
             raise ValueError(f"unknown model {model!r}; expected one of {list(MODELS)}")
-        learned = self._learned.get(model)
-        if learned is None:
+        # Kept per file version: a checkpoint retrained while the server runs is reloaded.
+        path = self.checkpoint_dir / f"{model}.pt"
+        version = path.stat().st_mtime_ns if path.is_file() else None
+        cached = self._learned.get(model)
+        if cached is not None and cached[0] == version:
+            learned = cached[1]
+        else:
             learned = self._load_learned(model)
-            self._learned[model] = learned
+            self._learned[model] = (version, learned)
         net, feasible = learned
         # The networks take full poses: the position asked, the orientation CC has there.
         poses = np.column_stack([targets, pose_from_transform(forward(q_cc))[:, 3:]])
