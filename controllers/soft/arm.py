@@ -110,6 +110,25 @@ class IKSettings:
     linearised_reference: tuple[float, ...]
     linearised_damping: float
 
+    def solve_options(self, **overrides: Any) -> dict[str, Any]:
+        """Keyword arguments of :func:`controllers.soft.ik.solve_ik` from these settings, with
+        single entries replaced by ``overrides`` (e.g. ``weights=`` for a position-only solve)."""
+        options: dict[str, Any] = {
+            "weights": self.weights,
+            "tol": self.tol_position,
+            "max_iter": self.max_iter,
+            "tol_orientation": self.tol_orientation,
+            "damping": self.damping,
+            "orientation_scale": self.orientation_scale,
+            "restarts": self.restarts,
+            "seed": self.restart_seed,
+        }
+        unknown = set(overrides) - set(options)
+        if unknown:
+            raise TypeError(f"solve_ik has no option(s) {sorted(unknown)}")
+        options.update(overrides)
+        return options
+
 
 @dataclass(frozen=True)
 class WorkspaceSettings:

@@ -230,16 +230,12 @@ def make_cc_prior(
             return linearised_ik(poses, q_ref, damping)
 
     elif kind == "ik":
-        options = {
-            "weights": params.ik.weights,
-            "tol": float(ik_tol),
-            "max_iter": int(ik_max_iter),
-            "tol_orientation": float(ik_tol_orientation),
-            "damping": params.ik.damping,
-            "orientation_scale": params.ik.orientation_scale,
-            "restarts": int(ik_restarts),
-            "seed": params.ik.restart_seed,
-        }
+        options = params.ik.solve_options(
+            tol=float(ik_tol),
+            max_iter=int(ik_max_iter),
+            tol_orientation=float(ik_tol_orientation),
+            restarts=int(ik_restarts),
+        )
 
         def solve(poses: np.ndarray) -> np.ndarray:
             return solve_ik(poses, None, params, **options).q

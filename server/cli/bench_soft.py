@@ -123,15 +123,8 @@ def run(args: argparse.Namespace) -> int:
     lim = arm.limits
     start = np.zeros(3 * arm.n_segments)
     start[2::3] = 0.5 * (lim.length_min + lim.length_max)
-    kwargs = dict(
-        tol=s.tol_position,
-        max_iter=s.max_iter,
-        tol_orientation=s.tol_orientation,
-        damping=s.damping,
-        orientation_scale=s.orientation_scale,
-        restarts=s.restarts,
-        seed=s.restart_seed,
-    )
+    kwargs = s.solve_options()
+    del kwargs["weights"]  # passed positionally below
     q_t = _random_q(arm, args.ik_targets, rng)
     T_t = pcc.forward(q_t)
     t0 = time.perf_counter()

@@ -77,17 +77,7 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError("--tol-mm and --tol-deg must be > 0")
         weights = (*s.weights[:3], 0.0, 0.0, 0.0) if position_only else s.weights
         res = ik.solve_ik(
-            y,
-            q0,
-            arm.limits,
-            weights=weights,
-            tol=tol,
-            max_iter=s.max_iter,
-            tol_orientation=tol_o,
-            damping=s.damping,
-            orientation_scale=s.orientation_scale,
-            restarts=s.restarts,
-            seed=s.restart_seed,
+            y, q0, arm.limits, **s.solve_options(weights=weights, tol=tol, tol_orientation=tol_o)
         )
         q = res.q
         result.update(

@@ -33,6 +33,7 @@ deterministic.
 
 from __future__ import annotations
 
+import pickle
 import platform
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -648,10 +649,12 @@ def load_model(path: str | Path, config: Mapping[str, Any]) -> tuple[InverseMode
 
     try:
         checkpoint = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError) as exc:
+        net = net_from_checkpoint(checkpoint)
+        meta = checkpoint["metadata"]
+    # torch.load raises UnpicklingError for a file that is not a checkpoint at all; a checkpoint
+    # of another layout fails in net_from_checkpoint with Key/Type errors.
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: cannot read checkpoint ({exc})") from exc
-    net = net_from_checkpoint(checkpoint)
-    meta = checkpoint["metadata"]
     prior = None
     if meta.get("prior_kind"):
         params = arm_params_from_config(config["soft"])

@@ -29,7 +29,6 @@ Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``),
 
 from __future__ import annotations
 
-import pickle
 import queue
 import threading
 from collections.abc import Mapping
@@ -287,14 +286,7 @@ class SoftRig(Rig):
             poses,
             None,
             self.params,
-            weights=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0),
-            tol=ik.tol_position,
-            max_iter=ik.max_iter,
-            tol_orientation=np.inf,
-            damping=ik.damping,
-            orientation_scale=ik.orientation_scale,
-            restarts=ik.restarts,
-            seed=ik.restart_seed,
+            **ik.solve_options(weights=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0), tol_orientation=np.inf),
         )
         bad = np.flatnonzero(result.position_error > self.ik_tolerance_m)
         if bad.size:
@@ -354,15 +346,7 @@ class SoftRig(Rig):
             )
         try:
             net, meta = load_model(path, self.config)
-        except (
-            ValueError,
-            KeyError,
-            TypeError,
-            OSError,
-            RuntimeError,
-            pickle.UnpicklingError,
-        ) as exc:
-            # (torch.load raises UnpicklingError for a file that is not a checkpoint at all)
+        except (ValueError, KeyError) as exc:  # load_model reports unreadable files as ValueError
             raise ModelUnavailable(f"model {model!r}: {path} is not usable ({exc})", 409) from exc
         n_q = 3 * self.params.n_segments
         shape = (meta.get("n_in"), meta.get("n_out"))

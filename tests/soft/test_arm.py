@@ -31,3 +31,12 @@ def test_disk_routing_carries_its_count():
     section["c2"]["routing"] = "disks"
     section["c2"]["disks"] = 4
     assert arm_params_from_config(section).segments[1].routing == ("disks", 4)
+
+
+def test_ik_settings_give_solve_ik_options_with_overrides():
+    ik_settings = arm_params_from_config(load_config(environ={})["soft"]).ik
+    options = ik_settings.solve_options(tol=1e-3)
+    assert options["tol"] == 1e-3 and options["max_iter"] == ik_settings.max_iter
+    assert options["seed"] == ik_settings.restart_seed
+    with pytest.raises(TypeError, match="tolerance"):
+        ik_settings.solve_options(tolerance=1.0)
