@@ -17,7 +17,7 @@ import hashlib
 import json
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -95,7 +95,16 @@ def load_config(
     return tree
 
 
-def config_hash(tree: Mapping[str, Any]) -> str:
-    """A short stable hash of a configuration (stored with every run)."""
+def config_hash(tree: Mapping[str, Any], sections: Sequence[str] | None = None) -> str:
+    """A short stable hash of a configuration (stored with every run).
+
+    ``sections`` restricts it to those top-level sections, so that e.g. a trained model's hash
+    changes with the arm it was trained for and not with the server's port.
+    """
+    if sections is not None:
+        missing = [s for s in sections if s not in tree]
+        if missing:
+            raise ConfigError(f"configuration has no section(s) {missing}")
+        tree = {s: tree[s] for s in sections}
     blob = json.dumps(tree, sort_keys=True, separators=(",", ":")).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -34,3 +34,12 @@ def test_hash_changes_with_content():
     b = load_config(None, environ={"SOFTMAG__server__port": "1"})
     assert config_hash(a) != config_hash(b)
     assert config_hash(a) == config_hash(load_config(None, environ={}))
+
+
+def test_section_hash_ignores_other_sections_and_names_missing_ones():
+    a = load_config(None, environ={})
+    b = load_config(None, environ={"SOFTMAG__server__port": "1"})
+    assert config_hash(a, ["soft"]) == config_hash(b, ["soft"])
+    assert config_hash(a, ["soft"]) != config_hash(a, ["server"])
+    with pytest.raises(ConfigError, match="nonexistent"):
+        config_hash(a, ["nonexistent"])

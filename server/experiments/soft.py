@@ -726,7 +726,7 @@ def run_experiment(
         files, timings.
     """
     from server.config import config_hash as hash_config
-    from server.experiments.soft_dataset import build_plant, generate_dataset
+    from server.experiments.soft_dataset import SOFT_SECTIONS, build_plant, generate_dataset
 
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
@@ -761,7 +761,7 @@ def run_experiment(
         "seed": dataset.seed,
         "source": source,
     }
-    c_hash = hash_config(config)
+    c_hash = hash_config(config, SOFT_SECTIONS)
 
     models: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
     if checkpoint_dir is not None:

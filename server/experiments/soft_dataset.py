@@ -33,6 +33,9 @@ from server.config import config_hash
 #: CC parameter order (controllers/soft/pcc.py).
 Q_NAMES = ("alpha1_rad", "theta1_rad", "l1_m", "alpha2_rad", "theta2_rad", "l2_m")
 POSE_NAMES = ("x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad")
+# The configuration a dataset and the models trained on it depend on: the arm, its twin, its
+# control and the learning setup (not the server's ports or the magnetic rig).
+SOFT_SECTIONS = ("soft", "soft_sim", "soft_control", "soft_learning")
 
 ProgressFn = Callable[[int], None]
 
@@ -314,6 +317,6 @@ def generate_dataset(
         c2_counts=c2,
         pressures_pa=p,
         config=tree,
-        config_hash=config_hash(tree),
+        config_hash=config_hash(tree, SOFT_SECTIONS),
         seed=ds_config.seed,
     )
