@@ -6,6 +6,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.loops.thread import LoopStats
+
 
 class Strict(BaseModel):
     """Request bodies: unknown fields refused, NaN/inf refused (finite numbers only)."""
@@ -15,25 +17,6 @@ class Strict(BaseModel):
 
 class Message(BaseModel):
     detail: str
-
-
-class LoopStatsOut(BaseModel):
-    name: str
-    nominal_period_s: float
-    rate_hz: float
-    period_mean_s: float
-    jitter_p50_s: float
-    jitter_p99_s: float
-    jitter_max_s: float
-    cycle_p50_s: float
-    cycle_p99_s: float
-    overruns: int
-    cycles: int
-    window: int
-    state: str
-    fault: str | None
-    nice: int | None
-    nice_error: str | None
 
 
 class RunRef(BaseModel):
@@ -51,7 +34,7 @@ class RigStatusOut(BaseModel):
         False, description="the rig confirmed its safe state after its last live cycle"
     )
     estop_reason: str | None
-    loops: dict[str, LoopStatsOut]
+    loops: dict[str, LoopStats]  # the loop thread's own dataclass: one definition
     faults: list[dict[str, Any]]
     active_run: RunRef | None
 
