@@ -25,6 +25,8 @@ class RigModes(BaseModel):
     magnetic: Literal["sim", "hw", "off"]
     soft: Literal["sim", "hw", "off"]
     seed: int
+    twin_process: bool = True
+    twin_nice: int = Field(default=-10, ge=-20, le=19)
     magnetic_models: list[str] = Field(min_length=1)
     magnetic_model: str
     magnetic_rate_hz: float = Field(gt=0, le=1000)

@@ -1,11 +1,17 @@
 """``softmag bench server``: loop jitter with and without streaming/REST load.
 
-Starts the server (both simulated rigs, real time) on an ephemeral localhost port in this
-process, measures each loop's jitter (p50/p99 of |start − scheduled start|; for the self-paced
-magnetic loop, of the interval about its mean) over ``--seconds`` with no clients (the baseline),
-then again while a separate load process keeps ``--clients`` websocket clients on ``/ws/<rig>`` at
-``--rate-hz`` and sends ``--rest-rps`` REST requests per second. Goal: the loaded p99 within 1 ms
-of the baseline p99 (the fixed-rate 100 Hz pressure loop is the one the goal is about).
+Starts the server (both simulated rigs, real time; each twin in its own process unless
+``--inline-twins``) on an ephemeral localhost port in this process, measures each loop's jitter
+over ``--seconds`` with no clients (the baseline), then again while a separate load process keeps
+``--clients`` websocket clients on ``/ws/<rig>`` at ``--rate-hz`` and sends ``--rest-rps`` REST
+requests per second. Goal: the loaded p99 within 1 ms of the baseline p99.
+
+Jitter is p50/p99 of |start − scheduled start| (:class:`server.loops.thread.LoopStats`): for the
+fixed-rate loops the schedule is the period; for the camera-paced magnetic loop it is the frame's
+arrival, so its jitter is how long a frame waited for the loop. Also shown, because they matter to
+control and are not jitter: the period regularity (p99 |interval − mean|, which for the magnetic
+loop includes the variation of its own processing), the magnetic loop's frame-ready → duties
+latency, and how late the twin delivered frames (the simulation's share, not the server's).
 
 All traffic goes to 127.0.0.1; the load is bounded in count and time and stops by itself.
 """
@@ -42,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--rigs",
         default="magnetic,soft",
         help="rigs to run, comma-separated (e.g. 'soft' to measure without the magnetic twin)",
+    )
+    parser.add_argument(
+        "--inline-twins",
+        action="store_true",
+        help="run the simulated twins inside the server process (the old layout, for comparison)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
@@ -138,8 +149,18 @@ def _load_process(base, rigs, clients, rate, rps, seconds, out) -> None:
 
 
 # ---------------------------------------------------------------------------- the server side
-def _loop_figures(runtime: Any) -> dict[str, dict[str, float]]:
-    out = {}
+def _ms_percentiles(values: Any) -> dict[str, float]:
+    import numpy as np
+
+    v = np.asarray(list(values), float)
+    if v.size == 0:
+        return {"p50_ms": float("nan"), "p99_ms": float("nan")}
+    p50, p99 = np.percentile(v, [50, 99])
+    return {"p50_ms": 1e3 * float(p50), "p99_ms": 1e3 * float(p99)}
+
+
+def _loop_figures(runtime: Any) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
     for rig in runtime.rigs.values():
         for name, loop in rig.loops.items():
             st = loop.stats()
@@ -149,9 +170,18 @@ def _loop_figures(runtime: Any) -> dict[str, dict[str, float]]:
                 "jitter_p50_ms": 1e3 * st.jitter_p50_s,
                 "jitter_p99_ms": 1e3 * st.jitter_p99_s,
                 "jitter_max_ms": 1e3 * st.jitter_max_s,
+                "period_jitter_p99_ms": 1e3 * st.period_jitter_p99_s,
+                "cycle_p99_ms": 1e3 * st.cycle_p99_s,
                 "overruns": st.overruns,
                 "cycles": st.cycles,
             }
+    mag = runtime.rigs.get("magnetic")
+    if mag is not None:
+        extra = out["magnetic.control"]
+        extra["command_latency"] = _ms_percentiles(mag.loop.command_latencies_s)
+        delays = getattr(mag.devices.camera, "delivery_delays_s", None)
+        if delays is not None:
+            extra["twin_frame_delay"] = _ms_percentiles(delays)
     return out
 
 
@@ -159,6 +189,12 @@ def _reset(runtime: Any) -> None:
     for rig in runtime.rigs.values():
         for loop in rig.loops.values():
             loop.reset_stats()
+    mag = runtime.rigs.get("magnetic")
+    if mag is not None:
+        mag.loop.command_latencies_s.clear()
+        delays = getattr(mag.devices.camera, "delivery_delays_s", None)
+        if delays is not None:
+            delays.clear()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -178,10 +214,12 @@ def run(args: argparse.Namespace) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="softmag-bench-"))
     try:
         base_settings = load_settings(args.config)
-        modes = {
+        modes: dict[str, Any] = {
             n: (getattr(base_settings.rigs, n) if n in wanted else "off")
             for n in ("magnetic", "soft")
         }
+        if args.inline_twins:
+            modes["twin_process"] = False
         settings = base_settings.with_overrides(
             rigs=base_settings.rigs.model_copy(update=modes),
             host="127.0.0.1",
@@ -258,6 +296,8 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "seconds": args.seconds,
         "rigs": sorted(wanted),
+        "twin_process": settings.rigs.twin_process,
+        "twin_nice": settings.rigs.twin_nice,
         "load_average_before": os.getloadavg(),
         "gil_switch_interval_s": settings.gil_switch_interval_s,
         "loop_nice": settings.loop_nice,
@@ -273,9 +313,13 @@ def run(args: argparse.Namespace) -> int:
     lines = [
         f"softmag bench server: rigs {', '.join(sorted(wanted))}; {args.seconds:g} s per phase, "
         f"load = {args.clients} websocket clients at {args.rate_hz:g} Hz + {args.rest_rps:g} "
-        f"REST req/s (separate process); load average before: {load_avg}; niceness: loops "
-        f"{settings.loop_nice}, server {settings.process_nice}"
+        f"REST req/s (separate process); twins "
+        f"{'in their own processes' if settings.rigs.twin_process else 'inline'}; load average "
+        f"before: {load_avg}; niceness: loops {settings.loop_nice}, server "
+        f"{settings.process_nice}, twins {settings.rigs.twin_nice}"
         + (f" ({nice_problem})" if nice_problem else ""),
+        "jitter = |start − scheduled start| (magnetic: frame arrival → loop has it); 0 = no load, "
+        "L = load",
         f"{'loop':18s} {'nominal':>8s} {'rate 0':>8s} {'p50 0':>8s} {'p99 0':>8s} "
         f"{'rate L':>8s} {'p50 L':>8s} {'p99 L':>8s} {'Δp99':>7s} goal",
     ]
@@ -287,6 +331,18 @@ def run(args: argparse.Namespace) -> int:
             f"{a['jitter_p50_ms']:6.3f}ms {a['jitter_p99_ms']:6.3f}ms {b['rate_hz']:6.1f}Hz "
             f"{b['jitter_p50_ms']:6.3f}ms {b['jitter_p99_ms']:6.3f}ms {delta[name]:+6.3f} {verdict}"
         )
+    lines.append("not jitter, shown for control (p99, no load → load):")
+    for name in idle:
+        a, b = idle[name], loaded[name]
+        parts = [
+            f"period |interval − mean| {a['period_jitter_p99_ms']:.2f} → "
+            f"{b['period_jitter_p99_ms']:.2f} ms",
+            f"cycle {a['cycle_p99_ms']:.2f} → {b['cycle_p99_ms']:.2f} ms",
+        ]
+        for key, label in (("command_latency", "frame→duties"), ("twin_frame_delay", "twin late")):
+            if key in a:
+                parts.append(f"{label} {a[key]['p99_ms']:.2f} → {b[key]['p99_ms']:.2f} ms")
+        lines.append(f"  {name:16s} " + "; ".join(parts))
     lines.append(
         f"load achieved: ws {load['ws_rate_hz_mean']:.1f} Hz mean / {load['ws_rate_hz_min']:.1f} "
         f"min per client; REST {load['rest_rps']:.0f} req/s ok, {load['rest_errors']} errors, "

@@ -21,6 +21,7 @@ before commanding, so the plant sees a latency it would see in real time.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -39,7 +40,7 @@ from controllers.magnetic.localisation import Localiser, LocaliserParams
 from controllers.magnetic.paths import Path, PathLimits
 from controllers.pid import PIDGains
 from server.clock import VirtualClock
-from server.rigs.magnetic import MagneticDevices
+from server.rigs.magnetic import Frame, MagneticDevices
 
 STAGES = ("localisation", "controller", "model", "other")
 
@@ -233,6 +234,22 @@ class MagneticLoop:
         self.missed = 0
         self.fault = False
         self.fault_reason = ""
+        self._input_times: tuple[float, float] | None = None
+        # Frame ready → duties commanded, s, of the most recent cycles (what the plant sees).
+        self.command_latencies_s: deque[float] = deque(maxlen=2000)
+
+    # -- input --------------------------------------------------------------------------------
+    def grab(self) -> Frame:
+        """The next camera frame; notes when it was ready and when the loop had it."""
+        frame = self.devices.camera.grab()
+        self._input_times = (frame.t_ready, self.devices.clock.now())
+        return frame
+
+    def take_input_times(self) -> tuple[float, float] | None:
+        """(frame ready, frame taken) of the last :meth:`grab` since the previous call, s on the
+        rig clock, or None (the ``input_times`` of :class:`~server.loops.thread.LoopThread`)."""
+        times, self._input_times = self._input_times, None
+        return times
 
     # -- set-points ---------------------------------------------------------------------------
     def set_path(self, path: Path) -> None:
@@ -284,7 +301,7 @@ class MagneticLoop:
     def cycle(self) -> MagneticSample:
         """One frame's worth of control (module docstring)."""
         dev = self.devices
-        frame = dev.camera.grab()
+        frame = self.grab()
         t0 = time.perf_counter()
         pose = self.localiser(frame.image)
         t1 = time.perf_counter()
@@ -343,6 +360,7 @@ class MagneticLoop:
             dev.drivers.stop()
         else:
             dev.drivers.set_duties(self._duties)
+        self.command_latencies_s.append(dev.clock.now() - frame.t_ready)
         true = nan3
         truth = dev.truth
         if truth is not None:

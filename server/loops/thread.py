@@ -115,8 +115,14 @@ class LoopStats:
     period_mean_s : float
         Mean start-to-start interval, s.
     jitter_p50_s, jitter_p99_s, jitter_max_s : float
-        |actual start − scheduled start| percentiles, s. For a self-paced loop the "scheduled"
-        start is the previous start plus the mean interval.
+        |actual start − scheduled start| percentiles, s. A fixed-rate loop is scheduled by its
+        period. A self-paced loop is scheduled by its input: with ``input_times`` its start is
+        when the cycle had its input and the schedule is when that input became available (a
+        camera frame's ready time), so this is how long the input waited for the loop; without,
+        the schedule is the previous start plus the mean interval.
+    period_jitter_p99_s : float
+        p99 of |start-to-start interval − mean interval|, s: the regularity of the rate itself
+        (for a self-paced loop it includes the variation of the cycle's own work).
     cycle_p50_s, cycle_p99_s : float
         Cycle execution time percentiles, s.
     overruns : int
@@ -141,6 +147,7 @@ class LoopStats:
     jitter_p50_s: float
     jitter_p99_s: float
     jitter_max_s: float
+    period_jitter_p99_s: float
     cycle_p50_s: float
     cycle_p99_s: float
     overruns: int
@@ -178,6 +185,10 @@ class LoopThread:
         just waits a period.
     window : int
         Cycles kept for the statistics.
+    input_times : callable () -> (float, float) or None, optional
+        For a self-paced loop: after each cycle, (time its input became available, time the
+        cycle had it) on the rig clock, or None if the cycle took no input. Makes the jitter the
+        input's wait for the loop (see :class:`LoopStats`).
     nice : int, optional
         Scheduling niceness of this thread (Linux, −20…19; negative needs CAP_SYS_NICE). A loop
         thread woken on time should get a core before request handlers and other processes do;
@@ -195,6 +206,7 @@ class LoopThread:
         on_fault: Callable[[BaseException], None] | None = None,
         idle: Callable[[], Any] | None = None,
         window: int = 2000,
+        input_times: Callable[[], tuple[float, float] | None] | None = None,
         nice: int | None = None,
     ) -> None:
         if period_s is not None and not (np.isfinite(period_s) and period_s > 0):
@@ -213,6 +225,9 @@ class LoopThread:
         self.nominal_period_s = float(period_s if period_s is not None else nominal_period_s)
         self._on_fault = on_fault
         self._idle = idle
+        if input_times is not None and period_s is not None:
+            raise ValueError("input_times is for self-paced loops (period_s=None)")
+        self._input_times = input_times
         self.snapshots: LatestCell[Any] = LatestCell()
         self._lock = threading.Lock()
         self._starts: deque[float] = deque(maxlen=window)
@@ -345,6 +360,9 @@ class LoopThread:
                     clock.sleep_until(start + self.nominal_period_s)
             end = clock.now()
             duration = end - start
+            if self._input_times is not None:
+                times = self._input_times()
+                lateness = (times[1] - times[0]) if times is not None else float("nan")
             with self._lock:
                 self._cycles += 1
                 interval = start - self._starts[-1] if self._starts else 0.0
@@ -404,9 +422,11 @@ class LoopThread:
             rate = 1.0 / period_mean if period_mean > 0 else 0.0
         else:
             period_mean, rate = 0.0, 0.0
-        if self.period_s is None and starts.size >= 3:
-            # Self-paced: jitter about the loop's own mean interval (the camera's true rate).
-            jit = np.abs(np.diff(starts) - period_mean)
+        period_jit = np.abs(np.diff(starts) - period_mean) if starts.size >= 3 else np.zeros(1)
+        late = late[np.isfinite(late)]
+        if self.period_s is None and self._input_times is None:
+            # Self-paced without input times: jitter about the loop's own mean interval.
+            jit = period_jit
         else:
             jit = np.abs(late) if late.size else np.zeros(1)
         dur = dur if dur.size else np.zeros(1)
@@ -418,6 +438,7 @@ class LoopThread:
             jitter_p50_s=float(np.percentile(jit, 50)),
             jitter_p99_s=float(np.percentile(jit, 99)),
             jitter_max_s=float(jit.max()),
+            period_jitter_p99_s=float(np.percentile(period_jit, 99)),
             cycle_p50_s=float(np.percentile(dur, 50)),
             cycle_p99_s=float(np.percentile(dur, 99)),
             overruns=overruns,

@@ -62,6 +62,7 @@ class Rig(abc.ABC):
         self.events = events
         self.config_hash = config_hash
         self.seed = seed
+        self.devices: Any = None  # the concrete rig's devices (MagneticDevices, SoftDevices)
         self.state: LatestCell[dict[str, Any]] = LatestCell()
         self.loops: dict[str, LoopThread] = {}
         self._run: ActiveRun | None = None
@@ -90,7 +91,7 @@ class Rig(abc.ABC):
             loop.start()
 
     def stop(self) -> None:
-        """End any run as "stopped", make the rig safe, stop the loops."""
+        """End any run as "stopped", make the rig safe, stop the loops, close the devices."""
         self.close_run("stopped", {"reason": "server shutdown"})
         for loop in self.loops.values():
             loop.hold()
@@ -98,6 +99,9 @@ class Rig(abc.ABC):
         for loop in self.loops.values():
             loop.stop()
         self.safe()
+        close = getattr(self.devices, "close", None)
+        if callable(close):
+            close()  # e.g. end the twin's process (after it was made safe)
 
     # ---------------------------------------------------------------- safety
     @property

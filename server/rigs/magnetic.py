@@ -9,8 +9,9 @@ the needle, x and y horizontal towards the +x and +y coils, z up. Metres.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -83,3 +84,7 @@ class MagneticDevices:
     clock: Clock
     mode: str  # "sim" or "hw"
     truth: AgentTruth | None = None
+    # A twin in its own process (server/sim/twin_process.py): how to end it, and the process
+    # itself (pid, niceness, delivery statistics for status and benchmarks).
+    close: Callable[[], None] | None = None
+    twin: Any = None

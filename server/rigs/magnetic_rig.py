@@ -109,6 +109,7 @@ class MagneticRig(Rig):
                 nominal_period_s=1.0 / nominal_rate_hz,
                 on_fault=self.on_loop_exception,
                 idle=self._idle,
+                input_times=self.loop.take_input_times,
             )
         )
 
@@ -270,7 +271,7 @@ class MagneticRig(Rig):
     def _idle(self) -> dict[str, Any]:
         """Held or faulted: coils at zero, frames still localised for the live view."""
         self.devices.drivers.stop()
-        frame = self.devices.camera.grab()
+        frame = self.loop.grab()
         pose = self.loop.localiser(frame.image)
         measured = (
             np.array([pose.position[0], pose.position[1], pose.heading])

@@ -3,7 +3,8 @@
 ``[server.rigs] magnetic / soft`` is ``"sim"``, ``"hw"`` or ``"off"``. Hardware opens the
 connections of ``hardware.toml``; if a port or camera cannot be opened the server refuses to
 start with that reason — it never falls back to the simulation silently. Both twins run on a
-:class:`~server.clock.WallClock` (real time) in the server.
+:class:`~server.clock.WallClock` (real time) in the server, each in its own process by default
+(``[server.rigs] twin_process``; :mod:`server.sim.twin_process`), as hardware would be.
 """
 
 from __future__ import annotations
@@ -21,9 +22,22 @@ class RigConfigError(RuntimeError):
     """A rig that the configuration asks for cannot be built, with the reason."""
 
 
+def _start_twin(builder: Any, settings: Settings, clock: WallClock) -> Any:
+    from server.sim.twin_process import TwinError
+
+    try:
+        return builder(settings.config, settings.rigs.seed, clock, nice=settings.rigs.twin_nice)
+    except TwinError as exc:
+        raise RigConfigError(f"the simulated twin did not start: {exc}") from exc
+
+
 def _magnetic_devices(settings: Settings, clock: WallClock) -> Any:
     cfg, mode = settings.config, settings.rigs.magnetic
     if mode == "sim":
+        if settings.rigs.twin_process:
+            from server.sim.magnetic.remote import remote_magnetic_devices
+
+            return _start_twin(remote_magnetic_devices, settings, clock)
         from server.sim.magnetic.plant import sim_magnetic_devices
 
         return sim_magnetic_devices(cfg, settings.rigs.seed, clock)
@@ -45,6 +59,10 @@ def _magnetic_devices(settings: Settings, clock: WallClock) -> Any:
 def _soft_devices(settings: Settings, clock: WallClock) -> Any:
     cfg, mode = settings.config, settings.rigs.soft
     if mode == "sim":
+        if settings.rigs.twin_process:
+            from server.sim.soft.remote import remote_soft_devices
+
+            return _start_twin(remote_soft_devices, settings, clock)
         from server.sim.soft.arm import sim_soft_devices
 
         return sim_soft_devices(cfg, settings.rigs.seed, clock)

@@ -9,8 +9,9 @@ the lab bench, as mounted in the paper), gravity along −y unless configured ot
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -89,3 +90,7 @@ class SoftDevices:
     clock: Clock
     mode: str  # "sim" or "hw"
     backbone: object | None = None  # callable () -> ndarray (k, 3) m, when the twin can draw it
+    # A twin in its own process (server/sim/twin_process.py): how to end it, and the process
+    # itself (pid, niceness, delivery statistics for status and benchmarks).
+    close: Callable[[], None] | None = None
+    twin: Any = None

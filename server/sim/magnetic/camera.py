@@ -17,6 +17,8 @@ re-rendered (its noise taken from that copy), so every pixel a localiser sees is
 Timing: frame k is exposed over [t0 + k/fps, t0 + k/fps + exposure] (``t_exposure`` is the middle)
 and reaches the host ``latency`` later. ``grab`` returns the next frame not yet returned, or, if
 the caller has fallen behind, the newest frame already available (the gap shows in ``index``).
+``expose`` is its first half: it renders the frame as soon as its exposure has ended, so a twin
+in its own process (``server/sim/twin_process.py``) can deliver it at ``t_ready`` like a camera.
 """
 
 from __future__ import annotations
@@ -216,15 +218,25 @@ class SimCamera:
     def _t_ready(self, k: int) -> float:
         return self._t_start(k) + self.params.exposure + self.params.latency
 
-    def grab(self) -> Frame:
-        """Block (on the rig's clock) until the next frame is available and return it."""
+    def expose(self) -> tuple[int, np.ndarray, float, float]:
+        """Wait (on the rig's clock) until the next frame's exposure has ended and render it.
+
+        Returns (index, image, t_exposure, t_ready): the frame exists from the end of its
+        exposure, but reaches the host only at ``t_ready`` (readout and transfer latency).
+        """
         p = self.params
         now = self._clock.now()
         newest = int(np.floor((now - self._t0 - p.exposure - p.latency) * p.fps + 1e-9))
         k = max(self._next, newest)
-        self._clock.sleep_until(self._t_ready(k))
         t_exp = self._t_start(k) + 0.5 * p.exposure
+        self._clock.sleep_until(self._t_start(k) + p.exposure)
         position, heading = self._plant.pose_at(t_exp)
         image = self.renderer.render(position, heading)
         self._next = k + 1
-        return Frame(image=image, t_exposure=t_exp, t_ready=self._t_ready(k), index=k)
+        return k, image, t_exp, self._t_ready(k)
+
+    def grab(self) -> Frame:
+        """Block (on the rig's clock) until the next frame is available and return it."""
+        k, image, t_exp, t_ready = self.expose()
+        self._clock.sleep_until(t_ready)
+        return Frame(image=image, t_exposure=t_exp, t_ready=t_ready, index=k)

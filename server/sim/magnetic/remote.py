@@ -1,0 +1,141 @@
+"""The magnetic twin in its own process: proxies implementing the rig's device protocols.
+
+``remote_magnetic_devices`` starts the twin of
+:func:`server.sim.magnetic.plant.sim_magnetic_devices` in a child process
+(:mod:`server.sim.twin_process`) and returns :class:`MagneticDevices` whose drivers, camera and
+ground truth forward to it. Frames come through shared memory at their ready time; driver commands
+and truth queries are calls on the command pipe. The loop cannot tell these devices from the
+in-process twin except by timing, which is the point: the twin's physics and rendering no longer
+share the server's interpreter.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from server.clock import Clock
+from server.rigs.magnetic import Frame, MagneticDevices
+from server.sim.twin_process import FrameSpec, TwinProcess, TwinSpec
+
+
+def describe(devices: MagneticDevices) -> dict[str, Any]:
+    """Child side: the constants the proxies need."""
+    drivers = devices.drivers
+    return {"n_channels": int(drivers.n_channels), "duty_max": int(drivers.duty_max)}
+
+
+def make_safe(devices: MagneticDevices) -> None:
+    """Child side: coils to zero (the child is stopping)."""
+    devices.drivers.stop()
+
+
+def tick(devices: MagneticDevices) -> None:
+    """Child side: integrate the plant up to now (the truth object is the plant)."""
+    devices.truth.true_pose()
+
+
+class RemoteCoilDrivers:
+    """:class:`server.rigs.magnetic.CoilDrivers` of the twin process."""
+
+    def __init__(self, twin: TwinProcess) -> None:
+        self._twin = twin
+        self.n_channels = int(twin.info["n_channels"])
+        self.duty_max = int(twin.info["duty_max"])
+
+    def set_duties(self, duties: np.ndarray) -> None:
+        self._twin.call("drivers", "set_duties", np.asarray(duties))
+
+    def read_currents(self) -> np.ndarray:
+        return np.asarray(self._twin.call("drivers", "read_currents"), float)
+
+    def stop(self) -> None:
+        self._twin.call("drivers", "stop")
+
+
+class RemoteCamera:
+    """:class:`server.rigs.magnetic.Camera` of the twin process.
+
+    ``Frame.t_ready`` is when the frame reached this process: the camera's nominal ready time, or
+    the twin's publication time if the twin (starved of CPU) delivered it later. Those delays are
+    kept in :attr:`delivery_delays_s` (s, the last ``window`` frames) so a benchmark can tell the
+    twin's lateness from the loop's.
+
+    Parameters
+    ----------
+    twin : TwinProcess
+    timeout_s : float
+        A frame not arriving within this raises :class:`~server.sim.twin_process.TwinError`:
+        the loop faults and its rig goes safe (stale input).
+    """
+
+    def __init__(self, twin: TwinProcess, timeout_s: float, window: int = 2000) -> None:
+        self._twin = twin
+        self.timeout_s = float(timeout_s)
+        self.delivery_delays_s: deque[float] = deque(maxlen=window)
+
+    def grab(self) -> Frame:
+        image, t_exposure, t_ready, t_published, index = self._twin.next_frame(self.timeout_s)
+        self.delivery_delays_s.append(max(0.0, t_published - t_ready))
+        return Frame(
+            image=image, t_exposure=t_exposure, t_ready=max(t_ready, t_published), index=index
+        )
+
+
+class RemoteTruth:
+    """:class:`server.rigs.magnetic.AgentTruth` of the twin process (plus ``pose_at``)."""
+
+    def __init__(self, twin: TwinProcess) -> None:
+        self._twin = twin
+
+    def true_pose(self) -> tuple[np.ndarray, float]:
+        return self._twin.call("truth", "true_pose")
+
+    def pose_at(self, t: float) -> tuple[np.ndarray, float]:
+        return self._twin.call("truth", "pose_at", float(t))
+
+
+def remote_magnetic_devices(
+    config: Mapping[str, Any], seed: int, clock: Clock, *, nice: int | None = None
+) -> MagneticDevices:
+    """The simulated magnetic rig in a child process (see the module docstring).
+
+    Parameters
+    ----------
+    config : dict
+        The merged configuration (plain data; sent to the child).
+    seed : int
+        As for :func:`~server.sim.magnetic.plant.sim_magnetic_devices`.
+    clock : Clock
+        Must be a :class:`~server.clock.WallClock` (the child runs on one).
+    nice : int, optional
+        Niceness of the child process.
+    """
+    cam = config["magnetic_sim"]["camera"]
+    shape = (int(cam["height"]), int(cam["width"]), 3)
+    twin = TwinProcess(
+        TwinSpec(
+            builder="server.sim.magnetic.plant:sim_magnetic_devices",
+            config=dict(config),
+            seed=int(seed),
+            describe="server.sim.magnetic.remote:describe",
+            safe="server.sim.magnetic.remote:make_safe",
+            frames=FrameSpec(shape),
+            tick="server.sim.magnetic.remote:tick",
+            nice=nice,
+            name="softmag-magnetic-twin",
+        )
+    ).start()
+    frame_timeout = max(1.0, 10.0 / float(cam["fps"]))
+    return MagneticDevices(
+        drivers=RemoteCoilDrivers(twin),
+        camera=RemoteCamera(twin, frame_timeout),
+        clock=clock,
+        mode="sim",
+        truth=RemoteTruth(twin),
+        close=twin.close,
+        twin=twin,
+    )

@@ -1,0 +1,123 @@
+"""The soft-arm twin in its own process: proxies implementing the rig's device protocols.
+
+``remote_soft_devices`` starts the twin of :func:`server.sim.soft.arm.sim_soft_devices` in a child
+process (:mod:`server.sim.twin_process`) and returns :class:`SoftDevices` whose motors,
+pneumatics, pose camera and backbone forward to it, one call on the command pipe each. A child
+thread keeps the twin integrated (``tick``), so a pressure reading does not wait for the
+integration of the last 10 ms.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from server.clock import Clock
+from server.rigs.soft import PoseReading, SoftDevices
+from server.sim.twin_process import TwinProcess, TwinSpec
+
+
+def describe(devices: SoftDevices) -> dict[str, Any]:
+    """Child side: the constants the proxies need."""
+    return {"n_chambers": int(devices.pneumatics.n_chambers)}
+
+
+def make_safe(devices: SoftDevices) -> None:
+    """Child side, when the child stops: motors hold, pumps off, valves vented."""
+    devices.motors.stop()
+    devices.pneumatics.safe(vent=True)
+
+
+def tick(devices: SoftDevices) -> None:
+    """Child side: integrate the twin up to now (no reading taken: the noise streams advance
+    only with the loop's own readings)."""
+    devices.backbone.__self__.advance()  # the SimSoftArm the devices were built from
+
+
+class RemoteTendonMotors:
+    """:class:`server.rigs.soft.TendonMotors` of the twin process."""
+
+    def __init__(self, twin: TwinProcess) -> None:
+        self._twin = twin
+
+    def move_to(self, c1_steps: np.ndarray, c2_counts: np.ndarray) -> None:
+        self._twin.call("motors", "move_to", np.asarray(c1_steps), np.asarray(c2_counts))
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._twin.call("motors", "positions")
+
+    def stop(self) -> None:
+        self._twin.call("motors", "stop")
+
+
+class RemotePneumatics:
+    """:class:`server.rigs.soft.Pneumatics` of the twin process."""
+
+    def __init__(self, twin: TwinProcess) -> None:
+        self._twin = twin
+        self.n_chambers = int(twin.info["n_chambers"])
+
+    def read_pressures(self) -> np.ndarray:
+        return np.asarray(self._twin.call("pneumatics", "read_pressures"), float)
+
+    def actuate(self, pump: np.ndarray, vent: np.ndarray) -> None:
+        self._twin.call("pneumatics", "actuate", np.asarray(pump), np.asarray(vent))
+
+    def safe(self, vent: bool) -> None:
+        self._twin.call("pneumatics", "safe", bool(vent))
+
+
+class RemotePoseCamera:
+    """:class:`server.rigs.soft.PoseCamera` of the twin process."""
+
+    def __init__(self, twin: TwinProcess) -> None:
+        self._twin = twin
+
+    def read_pose(self) -> PoseReading | None:
+        return self._twin.call("camera", "read_pose")
+
+
+def remote_soft_devices(
+    config: Mapping[str, Any], seed: int, clock: Clock, *, nice: int | None = None
+) -> SoftDevices:
+    """The simulated soft rig in a child process (see the module docstring).
+
+    Parameters
+    ----------
+    config : dict
+        The merged configuration (plain data; sent to the child).
+    seed : int
+        As for :func:`~server.sim.soft.arm.sim_soft_devices`.
+    clock : Clock
+        Must be a :class:`~server.clock.WallClock` (the child runs on one).
+    nice : int, optional
+        Niceness of the child process.
+    """
+    twin = TwinProcess(
+        TwinSpec(
+            builder="server.sim.soft.arm:sim_soft_devices",
+            config=dict(config),
+            seed=int(seed),
+            describe="server.sim.soft.remote:describe",
+            safe="server.sim.soft.remote:make_safe",
+            tick="server.sim.soft.remote:tick",
+            nice=nice,
+            name="softmag-soft-twin",
+        )
+    ).start()
+
+    def backbone() -> np.ndarray:
+        return np.asarray(twin.call("", "backbone"), float)
+
+    return SoftDevices(
+        motors=RemoteTendonMotors(twin),
+        pneumatics=RemotePneumatics(twin),
+        camera=RemotePoseCamera(twin),
+        clock=clock,
+        mode="sim",
+        backbone=backbone,
+        close=twin.close,
+        twin=twin,
+    )
