@@ -25,6 +25,7 @@ class RigModes(BaseModel):
     magnetic: Literal["sim", "hw", "off"]
     soft: Literal["sim", "hw", "off"]
     seed: int
+    rig_process: bool = True
     twin_process: bool = True
     twin_nice: int = Field(default=-10, ge=-20, le=19)
     magnetic_models: list[str] = Field(min_length=1)

@@ -309,8 +309,9 @@ class ViserScenes:
         if t is not None:
             self.mag_target.position = (t["x_mm"] * 1e-3, t["y_mm"] * 1e-3, 0.0)
             self.mag_target.wxyz = _quat_z(np.radians(t["heading_deg"]))
-        path = rig.loop.path
-        key = None if path is None else id(path)
+        path = rig.active_path()
+        # By value: the rig may live in another process, where every call returns a new copy.
+        key = None if path is None else (path.name, path.duration, path.waypoints.tobytes())
         if key != self._mag_path_key:
             self._mag_path_key = key
             if path is not None:

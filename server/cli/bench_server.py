@@ -54,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="run the simulated twins inside the server process (the old layout, for comparison)",
     )
+    parser.add_argument(
+        "--inline-rigs",
+        action="store_true",
+        help="run the rigs' loops inside the server process (the old layout, for comparison)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -177,11 +182,11 @@ def _loop_figures(runtime: Any) -> dict[str, dict[str, Any]]:
             }
     mag = runtime.rigs.get("magnetic")
     if mag is not None:
+        figures = mag.latency_figures()
         extra = out["magnetic.control"]
-        extra["command_latency"] = _ms_percentiles(mag.loop.command_latencies_s)
-        delays = getattr(mag.devices.camera, "delivery_delays_s", None)
-        if delays is not None:
-            extra["twin_frame_delay"] = _ms_percentiles(delays)
+        extra["command_latency"] = _ms_percentiles(figures["command_latency_s"])
+        if figures["twin_frame_delay_s"]:
+            extra["twin_frame_delay"] = _ms_percentiles(figures["twin_frame_delay_s"])
     return out
 
 
@@ -191,10 +196,7 @@ def _reset(runtime: Any) -> None:
             loop.reset_stats()
     mag = runtime.rigs.get("magnetic")
     if mag is not None:
-        mag.loop.command_latencies_s.clear()
-        delays = getattr(mag.devices.camera, "delivery_delays_s", None)
-        if delays is not None:
-            delays.clear()
+        mag.latency_figures(reset=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -220,6 +222,8 @@ def run(args: argparse.Namespace) -> int:
         }
         if args.inline_twins:
             modes["twin_process"] = False
+        if args.inline_rigs:
+            modes["rig_process"] = False
         settings = base_settings.with_overrides(
             rigs=base_settings.rigs.model_copy(update=modes),
             host="127.0.0.1",
@@ -296,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "seconds": args.seconds,
         "rigs": sorted(wanted),
+        "rig_process": settings.rigs.rig_process,
         "twin_process": settings.rigs.twin_process,
         "twin_nice": settings.rigs.twin_nice,
         "load_average_before": os.getloadavg(),
@@ -313,8 +318,10 @@ def run(args: argparse.Namespace) -> int:
     lines = [
         f"softmag bench server: rigs {', '.join(sorted(wanted))}; {args.seconds:g} s per phase, "
         f"load = {args.clients} websocket clients at {args.rate_hz:g} Hz + {args.rest_rps:g} "
-        f"REST req/s (separate process); twins "
-        f"{'in their own processes' if settings.rigs.twin_process else 'inline'}; load average "
+        f"REST req/s (separate process); rigs "
+        f"{'in their own processes' if settings.rigs.rig_process else 'in the server process'}"
+        f", twins {'in their own processes' if settings.rigs.twin_process else 'inline'}; "
+        "load average "
         f"before: {load_avg}; niceness: loops {settings.loop_nice}, server "
         f"{settings.process_nice}, twins {settings.rigs.twin_nice}"
         + (f" ({nice_problem})" if nice_problem else ""),

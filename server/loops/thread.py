@@ -18,6 +18,7 @@ While :meth:`LoopThread.hold` is in effect (e-stop), ``idle`` runs instead of ``
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import time
@@ -248,6 +249,7 @@ class LoopThread:
             raise ValueError(f"nice must be in [-20, 19], got {nice}")
         self.nice = None if nice is None else int(nice)
         self.nice_error: str | None = None
+        self._stats_cache: tuple[float, LoopStats] | None = None
 
     # ---------------------------------------------------------------- control
     def start(self) -> None:
@@ -401,21 +403,35 @@ class LoopThread:
                 pass
 
     # ---------------------------------------------------------------- accounting
-    def stats(self) -> LoopStats:
-        """The deadline accounting over the last ``window`` cycles."""
+    def stats(self, max_age_s: float = 0.0) -> LoopStats:
+        """The deadline accounting over the last ``window`` cycles; with ``max_age_s`` > 0 a
+        result computed less than that long ago (wall time) may be returned instead."""
+        cached = self._stats_cache
+        if max_age_s > 0 and cached is not None and time.monotonic() - cached[0] < max_age_s:
+            # The window's figures may lag; the state and fault never do (e-stop, faults).
+            return dataclasses.replace(
+                cached[1], state=self._state(), fault=self._fault, nice_error=self.nice_error
+            )
+        stats = self._compute_stats()
+        self._stats_cache = (time.monotonic(), stats)
+        return stats
+
+    def _state(self) -> str:
+        if self._stop.is_set() or not self.alive:
+            return "stopped"
+        if self.faulted:
+            return "fault"
+        if self.held:
+            return "held"
+        return "running"
+
+    def _compute_stats(self) -> LoopStats:
         with self._lock:
             starts = np.array(self._starts)
             late = np.array(self._lateness)
             dur = np.array(self._durations)
             overruns, cycles, fault = self._overruns, self._cycles, self._fault
-        if self._stop.is_set() or not self.alive:
-            state = "stopped"
-        elif self.faulted:
-            state = "fault"
-        elif self.held:
-            state = "held"
-        else:
-            state = "running"
+        state = self._state()
         if starts.size >= 2:
             intervals = np.diff(starts)
             period_mean = float(intervals.mean())
@@ -458,6 +474,7 @@ class LoopThread:
             self._durations.clear()
             self._overruns = 0
             self._cycles = 0
+            self._stats_cache = None
 
     def wait_cycles(self, n: int, timeout: float = 5.0) -> bool:
         """Block (wall time) until ``n`` more cycles have run; False on timeout."""

@@ -25,6 +25,10 @@ from server.events import EventLog
 from server.loops.thread import LatestCell, LoopThread
 from server.store import RunStore
 
+# Loop statistics in a status answer may be this old: computing them costs ~0.5 ms per loop, and
+# the console and scripts may poll status many times a second.
+STATUS_STATS_MAX_AGE_S = 0.2
+
 
 class RigBusy(ValueError):
     """The command conflicts with the rig's state (a run in progress, e-stop latched)."""
@@ -37,6 +41,9 @@ class ModelUnavailable(RuntimeError):
     def __init__(self, message: str, status: int) -> None:
         super().__init__(message)
         self.status = status
+
+    def __reduce__(self) -> tuple[Any, ...]:  # crosses the rig-process boundary intact
+        return (type(self), (str(self), self.status))
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,7 @@ class Rig(abc.ABC):
         self._safe_confirmed = False
         self._estop_reason: str | None = None
         self._faults: list[dict[str, Any]] = []
+        self._stopped = False
 
     # ---------------------------------------------------------------- to be provided
     @abc.abstractmethod
@@ -91,7 +99,11 @@ class Rig(abc.ABC):
             loop.start()
 
     def stop(self) -> None:
-        """End any run as "stopped", make the rig safe, stop the loops, close the devices."""
+        """End any run as "stopped", make the rig safe, stop the loops, close the devices.
+        Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
         self.close_run("stopped", {"reason": "server shutdown"})
         for loop in self.loops.values():
             loop.hold()
@@ -255,7 +267,10 @@ class Rig(abc.ABC):
             "estop_latched": self._latched,
             "estop_safe": self._safe_confirmed,
             "estop_reason": self._estop_reason,
-            "loops": {name: loop.stats().as_dict() for name, loop in self.loops.items()},
+            "loops": {
+                name: loop.stats(max_age_s=STATUS_STATS_MAX_AGE_S).as_dict()
+                for name, loop in self.loops.items()
+            },
             "faults": list(self._faults),
             "active_run": None
             if run is None

@@ -342,6 +342,25 @@ class MagneticRig(Rig):
             "timing_ms": {k: float(v * 1e3) for k, v in zip(STAGES, s.timing, strict=True)},
         }
 
+    # ---------------------------------------------------------------- views (any thread)
+    def active_path(self) -> Path | None:
+        """The path the loop follows, or None while it holds a target."""
+        return self.loop.path
+
+    def latency_figures(self, reset: bool = False) -> dict[str, list[float]]:
+        """The loop's recent frame-ready → duties latencies and, for a twin in its own process,
+        how late it delivered frames (s, oldest first); ``reset`` starts both windows afresh."""
+        delays = getattr(self.devices.camera, "delivery_delays_s", None)
+        out = {
+            "command_latency_s": list(self.loop.command_latencies_s),
+            "twin_frame_delay_s": list(delays) if delays is not None else [],
+        }
+        if reset:
+            self.loop.command_latencies_s.clear()
+            if delays is not None:
+                delays.clear()
+        return out
+
     # ---------------------------------------------------------------- maps (any thread)
     def map_points(self, pitch_m: float) -> np.ndarray:
         from controllers.magnetic.singularity import disc_grid

@@ -128,11 +128,24 @@ def build_soft(settings: Settings, store: RunStore, events: EventLog) -> Rig:
     )
 
 
+BUILDERS = {"magnetic": build_magnetic, "soft": build_soft}
+
+
 def build_rigs(settings: Settings, store: RunStore, events: EventLog) -> dict[str, Rig]:
-    """The rigs whose mode is not "off", by name."""
-    rigs: dict[str, Rig] = {}
-    if settings.rigs.magnetic != "off":
-        rigs["magnetic"] = build_magnetic(settings, store, events)
-    if settings.rigs.soft != "off":
-        rigs["soft"] = build_soft(settings, store, events)
-    return rigs
+    """The rigs whose mode is not "off", by name: each in its own process
+    (:class:`~server.rigs.rig_process.RemoteRig`) when ``[server.rigs] rig_process``, else here."""
+    wanted = [n for n in BUILDERS if getattr(settings.rigs, n) != "off"]
+    if not settings.rigs.rig_process:
+        return {n: BUILDERS[n](settings, store, events) for n in wanted}
+    from server.rigs.rig_process import RemoteRig
+
+    # Start every child first, then wait: the rigs build (field tables, twins) in parallel.
+    remotes = {n: RemoteRig(n, settings, store, events) for n in wanted}
+    try:
+        for remote in remotes.values():
+            remote.wait_ready()
+    except BaseException:
+        for remote in remotes.values():
+            remote.terminate()
+        raise
+    return remotes  # type: ignore[return-value]  # RemoteRig stands in for Rig

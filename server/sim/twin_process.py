@@ -34,6 +34,7 @@ from __future__ import annotations
 import importlib
 import multiprocessing as mp
 import os
+import signal
 import threading
 import traceback
 from collections.abc import Callable
@@ -165,6 +166,8 @@ def _tick(devices: Any, tick: Callable[[Any], None], period_s: float, stop) -> N
 
 
 def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_name: str | None):
+    # Ctrl-C in a terminal reaches the whole process group: the parent decides when we stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if spec.nice is not None:
         try:
             os.setpriority(os.PRIO_PROCESS, 0, spec.nice)

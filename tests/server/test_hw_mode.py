@@ -10,6 +10,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.hw.roboclaw import DUTY_MAX
 from tests.hw.emulators import BridgeEmulator, RoboClawEmulator, STSEmulator
 from tests.server.rig_double import VIEWER, auth, make_settings
 
@@ -135,7 +136,7 @@ def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_
             st = c.get("/api/magnetic/state", headers=auth(VIEWER)).json()["state"]
             assert st["energised"] and any(st["duties"])
             # the channels map coil k → (board, motor) of [hardware.magnetic] channels
-            assert max(abs(d) for d in duties) <= rig.devices.drivers.duty_max
+            assert max(abs(d) for d in duties) <= DUTY_MAX  # the RoboClaw's full scale
             e = c.post("/api/estop", json={"reason": "hw test"}, headers=auth(VIEWER))
             assert e.status_code == 200 and e.json()["latched"]
             assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}  # coils at zero current

@@ -97,9 +97,19 @@ def test_magnetic_user_path_run_is_recorded_and_completes(rigs_client):
     assert state["found"] and state["measured"] is not None
 
 
+def _measured_currents(c, n):
+    """``n`` successive coil-current readings (A, shape (n, 4)) from the live state: the loop
+    reads the drivers every frame (the rig runs in its own process, so no driver handle here)."""
+    cell = c.app.state.runtime.rigs["magnetic"].state
+    out, version = [], 0
+    for _ in range(n):
+        version, snap = cell.wait_newer(version, timeout=2.0)
+        out.append(snap["currents_meas_a"])
+    return np.array(out, float)
+
+
 def test_estop_during_runs_makes_both_rigs_safe_and_stores_the_runs(rigs_client):
     c = rigs_client
-    mag = c.app.state.runtime.rigs["magnetic"]
     soft = c.app.state.runtime.rigs["soft"]
     r = c.put("/api/soft/pressures", json={"pressures_kpa": [104.0, 104.0]}, headers=op(c, "soft"))
     assert r.status_code == 200, r.text
@@ -107,13 +117,13 @@ def test_estop_during_runs_makes_both_rigs_safe_and_stores_the_runs(rigs_client)
         "/api/magnetic/runs", json={"path": "P2", "model": "dipole"}, headers=op(c, "magnetic")
     ).json()
     time.sleep(1.0)
-    assert np.max(np.abs(mag.devices.drivers.read_currents())) > 0.05  # energised
+    assert np.max(np.abs(_measured_currents(c, 1))) > 0.05  # energised
     e = c.post("/api/estop", json={"reason": "test"}, headers=auth(VIEWER)).json()
     assert e["latched"] and e["ended_runs"]["magnetic"] == m["run_id"]
     time.sleep(0.5)
     # coils at zero current (L/R decay over ms), pumps off, valves vented (config default)
     # mean of 20 readings: the sensor noise is 20 mA (1σ), so a 20 mA bound on the mean is 4σ
-    mean_i = np.mean([mag.devices.drivers.read_currents() for _ in range(20)], axis=0)
+    mean_i = np.mean(_measured_currents(c, 20), axis=0)
     assert np.max(np.abs(mean_i)) < 0.02, mean_i
     st = c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]
     assert st["pressure"]["pump"] == [0.0, 0.0] and st["pressure"]["vent"] == [True, True]

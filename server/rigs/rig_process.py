@@ -1,0 +1,567 @@
+"""A rig in its own process, so its loops never share an interpreter with request handlers.
+
+Python runs one thread at a time per process. In one process with the web server, a loop thread
+that wakes on time still waits for whichever request handler holds the interpreter lock — and on a
+busy 2-core machine that handler may itself be off the CPU — so under API load the loops jitter by
+milliseconds. The server therefore runs each rig (its :class:`~server.rigs.base.Rig`, loop threads
+and devices; a simulated twin is a further process of its own) in a child process, and gives the
+API a :class:`RemoteRig` that looks like the rig.
+
+What crosses the boundary (pipes between the two processes):
+
+- **control**: any method or attribute of the rig, ``("call" | "get" | "set", path, args,
+  kwargs)`` → ``("ok", value)`` or ``("error", exception)``; the exception is raised again in the
+  server with its own type (``RigBusy``, ``ValueError``, ``ModelUnavailable`` …), so the API maps
+  it to the same HTTP answer as before. Calls may be slow (planning a trajectory).
+- **fast**: the same protocol on its own child thread, for what must never queue behind a slow
+  command: the e-stop's two phases, ``safe``, ``reset_estop``, ``status`` and loop statistics.
+- **up** (child → server, FIFO) and **down** (server → child, replies): everything a rig does to
+  the run store and the event log. The server holds the only :class:`~server.store.RunStore`
+  (run ids are allocated there; one writer). ``start_run`` is a request and waits for its id;
+  sample rows, run ends and events are sent without waiting — a loop thread only puts them on a
+  queue, so it never waits on the server.
+- **state** (child → server): the rig's live snapshots; the publisher always sends the newest, so a
+  slow server coalesces them instead of building a backlog.
+
+Consistency: each control or fast reply carries the number of *up* messages sent before it; the
+server returns from the call only once it has applied those. A run ended by an e-stop is therefore
+stored with its outcome by the time the e-stop call returns, as in one process.
+
+Life cycle and faults: the child ignores SIGINT (the terminal's Ctrl-C reaches the whole process
+group; the server decides when rigs stop). When the server closes the control pipe — or dies, so
+the pipe reads EOF — the child stops the rig (runs end "stopped", actuators safe, devices closed)
+and exits. A child that dies or stops answering makes every call raise :class:`RigProcessError`;
+the rig's status then says so.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import time
+import traceback
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from server.events import EventLog
+from server.loops.thread import LatestCell
+from server.store import RunStore
+
+
+class RigProcessError(RuntimeError):
+    """The rig's process is gone, failed to start, or did not answer in time."""
+
+
+# ------------------------------------------------------------------------------------ child side
+class _Uplink:
+    """Child side of *up*/*down*: a queue drained by one sender thread, replies by request id."""
+
+    def __init__(self, up: Connection, down: Connection) -> None:
+        self._up, self._down = up, down
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._seq = 0
+        self._seq_lock = threading.Lock()
+        self._replies: dict[int, Any] = {}
+        self._reply_cond = threading.Condition()
+        self._next_request = 0
+        threading.Thread(target=self._send_loop, name="rig-uplink", daemon=True).start()
+        threading.Thread(target=self._reply_loop, name="rig-downlink", daemon=True).start()
+
+    @property
+    def seq(self) -> int:
+        """Messages queued so far (the server applies them in this order)."""
+        with self._seq_lock:
+            return self._seq
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        with self._seq_lock:
+            self._seq += 1
+            self._queue.put(msg)
+
+    def request(self, msg: tuple[Any, ...], timeout_s: float = 30.0) -> Any:
+        with self._reply_cond:
+            self._next_request += 1
+            req = self._next_request
+        self.send(("request", req, *msg))
+        with self._reply_cond:
+            if not self._reply_cond.wait_for(lambda: req in self._replies, timeout_s):
+                raise RigProcessError(f"the server did not answer {msg[0]} in {timeout_s:g} s")
+            ok, value = self._replies.pop(req)
+        if not ok:
+            raise value
+        return value
+
+    def _send_loop(self) -> None:
+        while True:
+            msg = self._queue.get()
+            try:
+                self._up.send(msg)
+            except (OSError, EOFError):
+                return  # the server is gone; the control loop notices and stops the rig
+
+    def _reply_loop(self) -> None:
+        while True:
+            try:
+                req, ok, value = self._down.recv()
+            except (OSError, EOFError):
+                return
+            with self._reply_cond:
+                self._replies[req] = (ok, value)
+                self._reply_cond.notify_all()
+
+
+class StoreLink:
+    """What a rig uses of :class:`~server.store.RunStore`, forwarded to the server's store."""
+
+    def __init__(self, uplink: _Uplink) -> None:
+        self._uplink = uplink
+
+    def start_run(self, **kwargs: Any) -> int:
+        return int(self._uplink.request(("start_run", kwargs)))
+
+    def append(self, run_id: int, row: np.ndarray) -> None:
+        self._uplink.send(("append", run_id, np.asarray(row, float)))
+
+    def finish_run(self, run_id: int, outcome: str, summary: dict | None = None) -> None:
+        self._uplink.send(("finish_run", run_id, outcome, summary))
+
+
+class EventLink:
+    """What a rig uses of :class:`~server.events.EventLog`, forwarded to the server's log."""
+
+    def __init__(self, uplink: _Uplink) -> None:
+        self._uplink = uplink
+
+    def emit(self, level: str, source: str, message: str, **data: Any) -> dict[str, Any]:
+        self._uplink.send(("event", level, source, message, data))
+        return {"level": level, "source": source, "message": message, "data": data}
+
+
+def _resolve(root: Any, path: tuple[str, ...]) -> Any:
+    obj = root
+    for part in path:
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return obj
+
+
+def _portable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling, else a RuntimeError with its text."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def _serve(rig: Any, conn: Connection, uplink: _Uplink) -> None:
+    """Answer requests on ``conn`` until it closes."""
+    while True:
+        try:
+            msg = conn.recv()
+        except (OSError, EOFError):
+            break
+        if msg is None:
+            break
+        op, path, args, kwargs = msg
+        try:
+            if op == "call":
+                value = _resolve(rig, path[:-1])
+                value = getattr(value, path[-1])(*args, **kwargs)
+            elif op == "get":
+                value = _resolve(rig, path)
+            elif op == "set":
+                setattr(_resolve(rig, path[:-1]), path[-1], args[0])
+                value = None
+            elif op == "kind":
+                value = "method" if callable(_resolve(rig, path)) else "attribute"
+            else:
+                raise ValueError(f"unknown operation {op!r}")
+            reply: tuple[Any, ...] = ("ok", value, uplink.seq)
+        except Exception as exc:
+            reply = ("error", _portable(exc), uplink.seq)
+        try:
+            conn.send(reply)
+        except (OSError, EOFError):
+            break
+        except Exception as exc:  # the value does not pickle: say what could not cross
+            conn.send(("error", TypeError(f"{'.'.join(path)}: {exc}"), uplink.seq))
+
+
+def _publish_state(rig: Any, conn: Connection, stop: threading.Event) -> None:
+    version = 0
+    while not stop.is_set():
+        version, value = rig.state.wait_newer(version, timeout=0.5)
+        if value is None or stop.is_set():
+            continue
+        try:
+            conn.send(value)
+        except (OSError, EOFError):
+            return
+
+
+def _child_main(
+    kind: str,
+    settings_data: dict[str, Any],
+    control: Connection,
+    fast: Connection,
+    up: Connection,
+    down: Connection,
+    state: Connection,
+) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from server.rigs.registry import BUILDERS
+    from server.settings import Settings
+
+    uplink = _Uplink(up, down)
+    try:
+        settings = Settings.model_validate(settings_data)
+        rig = BUILDERS[kind](settings, StoreLink(uplink), EventLink(uplink))
+        for loop in rig.loops.values():
+            loop.nice = settings.loop_nice
+    except Exception as exc:
+        control.send(("failed", _portable(exc), traceback.format_exc()))
+        return
+    info = {
+        "name": rig.name,
+        "mode": rig.mode,
+        "seed": rig.seed,
+        "config_hash": rig.config_hash,
+        "loops": list(rig.loops),
+        "pid": os.getpid(),
+    }
+    control.send(("ready", info, ""))
+    stop = threading.Event()
+    threading.Thread(target=_publish_state, args=(rig, state, stop), daemon=True).start()
+    threading.Thread(target=_serve, args=(rig, fast, uplink), daemon=True).start()
+    _serve(rig, control, uplink)  # until the server closes the pipe or dies
+    stop.set()
+    try:
+        rig.stop()
+    finally:
+        time.sleep(0.2)  # let the uplink carry the runs' last rows and outcomes if it still can
+
+
+# ------------------------------------------------------------------------------------ server side
+class RemoteLoop:
+    """A loop thread of a :class:`RemoteRig`, as the API and benchmarks use one."""
+
+    def __init__(self, rig: RemoteRig, name: str) -> None:
+        self._rig = rig
+        self.name = name
+
+    def _call(self, method: str, *args: Any, channel: str = "fast") -> Any:
+        return self._rig._request(channel, "call", ("loops", self.name, method), args)
+
+    def _get(self, attr: str) -> Any:
+        return self._rig._request("fast", "get", ("loops", self.name, attr))
+
+    def stats(self) -> Any:
+        return self._call("stats")
+
+    def reset_stats(self) -> None:
+        self._call("reset_stats")
+
+    def wait_cycles(self, n: int, timeout: float = 5.0) -> bool:
+        return bool(self._call("wait_cycles", n, timeout, channel="control"))
+
+    @property
+    def faulted(self) -> bool:
+        return bool(self._get("faulted"))
+
+    @property
+    def held(self) -> bool:
+        return bool(self._get("held"))
+
+    @property
+    def fault(self) -> str | None:
+        return self._get("fault")
+
+    @property
+    def alive(self) -> bool:
+        return bool(self._get("alive"))
+
+    @property
+    def nice(self) -> int | None:
+        return self._get("nice")
+
+    @nice.setter
+    def nice(self, value: int | None) -> None:
+        self._rig._request("fast", "set", ("loops", self.name, "nice"), (value,))
+
+
+# Methods that must not wait behind a slow command (the *fast* channel).
+FAST_METHODS = frozenset(
+    {"estop_now", "estop_settle", "estop", "safe", "reset_estop", "status", "require_ready"}
+)
+FAST_ATTRIBUTES = frozenset({"latched", "safe_confirmed", "active_run", "model_name"})
+# Attributes fixed when the rig is built: fetched once (the field models are megabytes).
+CONSTANT_ATTRIBUTES = frozenset({"models", "params", "limits"})
+
+
+class RemoteRig:
+    """A rig running in a child process (see the module docstring).
+
+    Parameters
+    ----------
+    kind : str
+        ``"magnetic"`` or ``"soft"`` (a key of :data:`server.rigs.registry.BUILDERS`).
+    settings : Settings
+    store : RunStore
+        The server's store: the child's runs land here.
+    events : EventLog
+        The server's event log: the child's events land here.
+    call_timeout_s : float
+        Longest a call may take before :class:`RigProcessError` (planning a long trajectory or
+        starting a closed-loop run computes in the child).
+    start_timeout_s : float
+        Longest the child may take to build its rig (field tables, a twin's own process).
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        settings: Any,
+        store: RunStore,
+        events: EventLog,
+        *,
+        call_timeout_s: float = 60.0,
+        start_timeout_s: float = 180.0,
+    ) -> None:
+        self.name = kind
+        self._settings = settings
+        self._store = store
+        self._events = events
+        self.call_timeout_s = float(call_timeout_s)
+        self.start_timeout_s = float(start_timeout_s)
+        self.state: LatestCell[dict[str, Any]] = LatestCell()
+        self.loops: dict[str, RemoteLoop] = {}
+        self.config = settings.config
+        self.mode = ""
+        self.seed: int | None = None
+        self.config_hash = ""
+        self.pid: int | None = None
+        self._locks = {"control": threading.Lock(), "fast": threading.Lock()}
+        self._conns: dict[str, Connection] = {}
+        self._applied = 0  # up messages applied
+        self._applied_cond = threading.Condition()
+        self._broken: str | None = None
+        self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
+        self._constants: dict[str, Any] = {}
+        ctx = mp.get_context("spawn")
+        control, child_control = ctx.Pipe(duplex=True)
+        fast, child_fast = ctx.Pipe(duplex=True)
+        up_recv, up_send = ctx.Pipe(duplex=False)
+        down_recv, down_send = ctx.Pipe(duplex=False)
+        state_recv, state_send = ctx.Pipe(duplex=False)
+        # Not a daemon: a daemonic process may not start the twin's process of its own.
+        self._proc = ctx.Process(
+            target=_child_main,
+            args=(
+                kind,
+                settings.model_dump(),
+                child_control,
+                child_fast,
+                up_send,
+                down_recv,
+                state_send,
+            ),
+            name=f"softmag-rig-{kind}",
+            daemon=False,
+        )
+        self._proc.start()
+        for c in (child_control, child_fast, up_send, down_recv, state_send):
+            c.close()
+        self._conns = {"control": control, "fast": fast}
+        self._up, self._down, self._state_conn = up_recv, down_send, state_recv
+
+    # -- start-up -----------------------------------------------------------------------------
+    def wait_ready(self) -> RemoteRig:
+        """Block until the child has built its rig; raise its reason if it could not."""
+        from server.rigs.registry import RigConfigError
+
+        control = self._conns["control"]
+        if not control.poll(self.start_timeout_s):
+            self.terminate()
+            raise RigProcessError(f"rig {self.name}: not built within {self.start_timeout_s:g} s")
+        try:
+            status, payload, trace = control.recv()
+        except EOFError:
+            self.terminate()
+            raise RigProcessError(f"rig {self.name}: its process exited while starting") from None
+        if status != "ready":
+            self.terminate()
+            if isinstance(payload, RigConfigError | ValueError):
+                raise payload
+            raise RigProcessError(f"rig {self.name} could not be built: {payload}\n{trace}")
+        self.mode, self.seed = payload["mode"], payload["seed"]
+        self.config_hash, self.pid = payload["config_hash"], payload["pid"]
+        self.loops = {n: RemoteLoop(self, n) for n in payload["loops"]}
+        threading.Thread(target=self._apply_up, name=f"rig-{self.name}-up", daemon=True).start()
+        threading.Thread(
+            target=self._receive_state, name=f"rig-{self.name}-state", daemon=True
+        ).start()
+        return self
+
+    # -- the child's uplink, applied here -----------------------------------------------------
+    def _apply_up(self) -> None:
+        while True:
+            try:
+                msg = self._up.recv()
+            except (OSError, EOFError):
+                self._broken = self._broken or f"process exited ({self._proc.exitcode})"
+                with self._applied_cond:
+                    self._applied_cond.notify_all()
+                return
+            try:
+                self._apply(msg)
+            except Exception as exc:  # one bad message must not stop the stream
+                self._events.emit("error", self.name, f"rig process message failed: {exc!r}")
+            with self._applied_cond:
+                self._applied += 1
+                self._applied_cond.notify_all()
+
+    def _apply(self, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind == "append":
+            try:
+                self._store.append(msg[1], msg[2])
+            except ValueError:
+                pass  # the run was closed between the row and its end (as in one process)
+        elif kind == "event":
+            _, level, source, message, data = msg
+            self._events.emit(level, source, message, **data)
+        elif kind == "finish_run":
+            self._store.finish_run(msg[1], msg[2], msg[3])
+        elif kind == "request":
+            _, req, what, kwargs = msg
+            try:
+                if what != "start_run":
+                    raise ValueError(f"unknown request {what!r}")
+                reply: tuple[Any, ...] = (req, True, self._store.start_run(**kwargs))
+            except Exception as exc:
+                reply = (req, False, _portable(exc))
+            self._down.send(reply)
+        else:
+            raise ValueError(f"unknown message {kind!r}")
+
+    def _receive_state(self) -> None:
+        while True:
+            try:
+                snap = self._state_conn.recv()
+            except (OSError, EOFError):
+                return
+            self.state.set(snap)
+
+    # -- calls --------------------------------------------------------------------------------
+    def _request(
+        self,
+        channel: str,
+        op: str,
+        path: tuple[str, ...],
+        args: tuple[Any, ...] = (),
+        kwargs: dict[str, Any] | None = None,
+    ) -> Any:
+        conn = self._conns.get(channel)
+        with self._locks[channel]:
+            if conn is None or self._broken is not None:
+                raise RigProcessError(
+                    f"rig {self.name}: its process is not running ({self._broken})"
+                )
+            try:
+                conn.send((op, path, args, kwargs or {}))
+                if not conn.poll(self.call_timeout_s):
+                    self._broken = f"no answer to {'.'.join(path)} in {self.call_timeout_s:g} s"
+                    raise RigProcessError(f"rig {self.name}: {self._broken}")
+                status, value, seq = conn.recv()
+            except (OSError, EOFError) as exc:
+                self._broken = f"connection lost ({type(exc).__name__})"
+                raise RigProcessError(f"rig {self.name}: {self._broken}") from exc
+        with self._applied_cond:  # read-your-writes: the call's store/event effects are applied
+            self._applied_cond.wait_for(
+                lambda: self._applied >= seq or self._broken is not None, timeout=10.0
+            )
+        if status == "error":
+            raise value
+        return value
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for what this class does not define: the rig's own methods/attributes.
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if name in FAST_ATTRIBUTES:
+            return self._request("fast", "get", (name,))
+        if name in CONSTANT_ATTRIBUTES:
+            if name not in self._constants:
+                self._constants[name] = self._request("control", "get", (name,))
+            return self._constants[name]
+        channel = "fast" if name in FAST_METHODS else "control"
+        kind = self._kinds.get(name)
+        if kind is None:
+            kind = self._kinds[name] = self._request(channel, "kind", (name,))
+        if kind == "attribute":
+            return self._request(channel, "get", (name,))
+
+        def method(*args: Any, **kwargs: Any) -> Any:
+            return self._request(channel, "call", (name,), args, kwargs)
+
+        method.__name__ = name
+        return method
+
+    # -- life cycle ---------------------------------------------------------------------------
+    @property
+    def process_alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def status(self) -> dict[str, Any]:
+        try:
+            status = self._request("fast", "call", ("status",))
+        except RigProcessError as exc:
+            return {
+                "rig": self.name,
+                "mode": self.mode,
+                "estop_latched": None,
+                "estop_safe": None,
+                "estop_reason": None,
+                "loops": {},
+                "faults": [{"loop": "process", "message": str(exc), "t_unix_s": time.time()}],
+                "active_run": None,
+            }
+        status["process"] = {"pid": self.pid, "alive": self.process_alive}
+        return status
+
+    def start(self) -> None:
+        self._request("control", "call", ("start",))
+
+    def stop(self) -> None:
+        """End the rig's run as "stopped", make it safe, stop it and its process."""
+        try:
+            self._request("control", "call", ("stop",))
+        except RigProcessError:
+            pass  # already gone: nothing left to stop there
+        self.terminate()
+
+    def terminate(self, timeout: float = 10.0) -> None:
+        """Close the pipes (the child stops its rig and exits); kill it if it does not."""
+        for conn in self._conns.values():
+            try:
+                conn.close()
+            except OSError:
+                pass
+        self._conns = {}
+        self._broken = self._broken or "stopped"
+        self._proc.join(timeout)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout)
+        for conn in (self._up, self._down, self._state_conn):
+            try:
+                conn.close()
+            except OSError:
+                pass
