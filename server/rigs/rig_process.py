@@ -222,7 +222,14 @@ def _child_main(
     uplink = _Uplink(up, down)
     try:
         settings = Settings.model_validate(settings_data)
-        rig = BUILDERS[kind](settings, StoreLink(uplink), EventLink(uplink))
+        if kind in BUILDERS:
+            builder = BUILDERS[kind]
+        else:  # "module:function" (tests build small rigs this way)
+            import importlib
+
+            module, _, function = kind.partition(":")
+            builder = getattr(importlib.import_module(module), function)
+        rig = builder(settings, StoreLink(uplink), EventLink(uplink))
         for loop in rig.loops.values():
             loop.nice = settings.loop_nice
     except Exception as exc:
@@ -311,7 +318,8 @@ class RemoteRig:
     Parameters
     ----------
     kind : str
-        ``"magnetic"`` or ``"soft"`` (a key of :data:`server.rigs.registry.BUILDERS`).
+        ``"magnetic"`` or ``"soft"`` (a key of :data:`server.rigs.registry.BUILDERS`), or a
+        ``"module:function"`` with the same signature, ``(settings, store, events) -> Rig``.
     settings : Settings
     store : RunStore
         The server's store: the child's runs land here.
@@ -400,7 +408,7 @@ class RemoteRig:
             if isinstance(payload, RigConfigError | ValueError):
                 raise payload
             raise RigProcessError(f"rig {self.name} could not be built: {payload}\n{trace}")
-        self.mode, self.seed = payload["mode"], payload["seed"]
+        self.name, self.mode, self.seed = payload["name"], payload["mode"], payload["seed"]
         self.config_hash, self.pid = payload["config_hash"], payload["pid"]
         self.loops = {n: RemoteLoop(self, n) for n in payload["loops"]}
         threading.Thread(target=self._apply_up, name=f"rig-{self.name}-up", daemon=True).start()

@@ -1,0 +1,132 @@
+"""A rig in its own process behaves, through RemoteRig, like the rig in the server process: calls
+and their exceptions, runs and samples in the server's store, events, live state, the e-stop on
+its own channel, and a dead child reported instead of hung on."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from server.events import EventLog
+from server.rigs.base import ModelUnavailable, RigBusy
+from server.rigs.rig_process import RemoteRig, RigProcessError
+from server.store import RunStore
+from tests.server.rig_double import make_settings
+
+
+@pytest.fixture
+def parts(tmp_path):
+    settings = make_settings(tmp_path)
+    store = RunStore(settings.store_file, flush_interval_s=0.05)
+    events = EventLog(100)
+    yield settings, store, events
+    store.close()
+
+
+@pytest.fixture
+def probe(parts):
+    settings, store, events = parts
+    rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
+    rig.start()
+    yield rig
+    rig.stop()
+
+
+def test_calls_attributes_and_exceptions_cross_with_their_types(probe):
+    assert probe.name == "probe" and probe.mode == "sim" and probe.pid != os.getpid()
+    assert probe.loops["probe.main"].wait_cycles(5)
+    assert probe.k >= 5  # an attribute of the rig in the child
+    assert probe.note("hello") == 5
+    with pytest.raises(RigBusy, match="run 7 is in progress"):
+        probe.refuse()
+    with pytest.raises(ModelUnavailable) as err:
+        probe.unavailable()
+    assert err.value.status == 503 and "not trained" in str(err.value)
+    with pytest.raises(AttributeError):
+        probe.no_such_method()
+    st = probe.loops["probe.main"].stats()
+    assert st.name == "probe.main" and st.cycles >= 5 and st.state == "running"
+
+
+def test_live_state_streams_from_the_child(probe):
+    version, snap = probe.state.wait_newer(0, timeout=5.0)
+    assert version >= 1 and "k" in snap
+    later, snap2 = probe.state.wait_newer(version, timeout=5.0)
+    assert later > version and snap2["k"] > snap["k"]
+
+
+def test_events_and_run_ends_are_applied_when_the_call_returns(parts, probe):
+    _settings, store, events = parts
+    probe.note("from the child")  # read-your-writes: the event is in the server's log now
+    logged, _ = events.since(0)
+    assert any(e["message"] == "from the child" and e["data"] == {"extra": 1} for e in logged)
+    run_id = probe.begin_run()
+    assert probe.loops["probe.main"].wait_cycles(10)
+    ended = probe.estop("test stop")
+    assert ended == run_id and probe.latched
+    # The run's end reached the server's store before estop returned: no more rows are taken.
+    with pytest.raises(ValueError, match="not running"):
+        store.append(run_id, np.zeros(5))
+    deadline = time.monotonic() + 5
+    while store.get_run(run_id)["outcome"] != "estop" and time.monotonic() < deadline:
+        time.sleep(0.02)  # committed by the store's writer within its flush interval
+    run = store.get_run(run_id)
+    assert run["outcome"] == "estop" and run["n_samples"] >= 10
+    columns, samples = store.samples(run_id)
+    assert columns[1] == "x_m" and samples.shape[0] == run["n_samples"]
+    assert np.all(np.diff(samples[:, 0]) > 0)  # the child's rows, in order
+
+
+def test_estop_does_not_queue_behind_a_slow_command(probe):
+    slow = threading.Thread(target=probe.slow, args=(3.0,))
+    slow.start()
+    time.sleep(0.2)  # the slow call now occupies the control channel and its child thread
+    probe.estop_now("pressed while busy")
+    assert slow.is_alive(), "the e-stop waited for the slow command"
+    assert probe.latched
+    assert probe.status()["estop_latched"] is True
+    slow.join()
+    probe.reset_estop()
+    assert not probe.latched
+
+
+def test_a_dead_rig_process_is_reported_not_hung_on(parts):
+    settings, store, events = parts
+    rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
+    rig.start()
+    os.kill(rig.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 5
+    while rig.process_alive and time.monotonic() < deadline:
+        time.sleep(0.02)
+    with pytest.raises(RigProcessError):
+        rig.require_ready()
+    status = rig.status()
+    assert status["faults"] and status["faults"][0]["loop"] == "process"
+    rig.stop()  # nothing left to stop: returns
+
+
+def test_a_rig_that_cannot_be_built_refuses_with_its_reason(parts):
+    settings, store, events = parts
+    rig = RemoteRig("tests.server.remote_doubles:broken_rig", settings, store, events)
+    with pytest.raises(ValueError, match="ttyNOPE cannot be opened"):
+        rig.wait_ready()
+    assert not rig.process_alive
+
+
+def test_stop_ends_the_run_as_stopped_and_the_process(parts):
+    settings, store, events = parts
+    rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
+    rig.start()
+    run_id = rig.begin_run()
+    assert rig.loops["probe.main"].wait_cycles(3)
+    rig.stop()
+    assert not rig.process_alive
+    deadline = time.monotonic() + 5
+    while store.get_run(run_id)["outcome"] == "running" and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert store.get_run(run_id)["outcome"] == "stopped"
