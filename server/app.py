@@ -14,6 +14,7 @@ from __future__ import annotations
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from http.cookies import SimpleCookie
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,8 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.datastructures import QueryParams
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.api import estop, health, jobs, leases, magnetic, runs, soft, ws_models
 from server.auth import COOKIE, AuthError, LeaseError
@@ -31,6 +34,77 @@ from server.runtime import RigFactory, Runtime, build_runtime
 from server.settings import Settings
 
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+
+
+class BodyLimit:
+    """Refuses a request whose ``Content-Length`` is over ``max_body_bytes`` (413) or not a
+    number (400) before anything reads its body. A body sent without a length (chunked) is
+    left to the route."""
+
+    def __init__(self, app: ASGIApp, max_body_bytes: int) -> None:
+        self.app = app
+        self.max_body_bytes = int(max_body_bytes)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            for name, value in scope["headers"]:
+                if name == b"content-length":
+                    refusal = self._refusal(value)
+                    if refusal is not None:
+                        await refusal(scope, receive, send)
+                        return
+                    break  # the first one counts, as in Request.headers
+        await self.app(scope, receive, send)
+
+    def _refusal(self, length: bytes) -> JSONResponse | None:
+        if not length.isdigit():
+            return JSONResponse(status_code=400, content={"detail": "bad Content-Length"})
+        if int(length) > self.max_body_bytes:
+            return JSONResponse(
+                status_code=413,
+                content={"detail": f"request body over {self.max_body_bytes} bytes"},
+            )
+        return None
+
+
+def login_cookie_header(token: str) -> tuple[bytes, bytes]:
+    """The ``Set-Cookie`` header that logs a browser in with ``token`` (HttpOnly, SameSite
+    strict, path /)."""
+    cookie: SimpleCookie = SimpleCookie()
+    cookie[COOKIE] = token
+    cookie[COOKIE]["path"] = "/"
+    cookie[COOKIE]["httponly"] = True
+    cookie[COOKIE]["samesite"] = "strict"
+    return b"set-cookie", cookie.output(header="").strip().encode("latin-1")
+
+
+class LoginCookie:
+    """A request carrying a valid ``?token=…`` gets the login cookie set on its response (the
+    printed login URL logs the browser in); any other request passes untouched."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not scope.get("query_string"):
+            await self.app(scope, receive, send)
+            return
+        token = QueryParams(scope["query_string"]).get("token")
+        if not token:
+            await self.app(scope, receive, send)
+            return
+        owner = scope["app"]
+
+        async def send_with_cookie(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                # Checked when the response starts, as the runtime may have gone meanwhile.
+                runtime: Runtime | None = getattr(owner.state, "runtime", None)
+                if runtime is not None and runtime.tokens.role_of(token) is not None:
+                    headers = [*message.get("headers", ()), login_cookie_header(token)]
+                    message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)
 
 
 def _validation_message(exc: RequestValidationError) -> str:
@@ -186,27 +260,10 @@ def create_app(
     app.include_router(ws_router)
     _export_ws_schemas(app)
 
-    @app.middleware("http")
-    async def body_limit(request: Request, call_next: Any) -> Any:
-        length = request.headers.get("content-length")
-        if length is not None:
-            if not length.isdigit():
-                return JSONResponse(status_code=400, content={"detail": "bad Content-Length"})
-            if int(length) > settings.max_body_bytes:
-                return JSONResponse(
-                    status_code=413,
-                    content={"detail": f"request body over {settings.max_body_bytes} bytes"},
-                )
-        return await call_next(request)
-
-    @app.middleware("http")
-    async def login_cookie(request: Request, call_next: Any) -> Any:
-        response = await call_next(request)
-        token = request.query_params.get("token")
-        runtime: Runtime | None = getattr(request.app.state, "runtime", None)
-        if token and runtime is not None and runtime.tokens.role_of(token) is not None:
-            response.set_cookie(COOKIE, token, httponly=True, samesite="strict")
-        return response
+    # Pure ASGI middleware (not @app.middleware, whose BaseHTTPMiddleware runs every request
+    # through memory streams and a task group); the last added is the outermost.
+    app.add_middleware(BodyLimit, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(LoginCookie)
 
     if frontend_dir is not None and (frontend_dir / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dir, html=True), name="frontend")
