@@ -18,8 +18,8 @@ with every new event (``missed`` counts those that fell off the log before they 
 ``/ws/jobs?token=…`` sends ``{"type": "jobs", "jobs": [...]}`` whenever a job's progress or status
 changes.
 
-Every message is serialised through its pydantic model in :mod:`server.api.ws_models` (JSON
-schema at ``GET /api/schema/ws`` and in the OpenAPI components).
+Every message is encoded by :func:`server.api.ws_models.message_json` and checked against its
+pydantic model there (JSON schema at ``GET /api/schema/ws`` and in the OpenAPI components).
 
 Authentication: token as query parameter ``token``, ``softmag_token`` cookie, or header; without a
 valid one the handshake is refused (HTTP 403, close code 1008).
@@ -35,10 +35,9 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.api.ws_models import EventsMessage, JobsMessage, state_message
+from server.api.ws_models import EventsMessage, JobsMessage, message_json, state_message
 from server.auth import OPERATOR, AuthError, authenticate, token_from
 from server.runtime import Runtime
-from server.store import json_safe
 
 router = APIRouter(tags=["streams"])
 
@@ -58,7 +57,7 @@ class StateEncoder:
                 return cached
         text = None
         if value is not None:
-            text = state_message(rig_name, version, json_safe(value), rig_class)
+            text = state_message(rig_name, version, value, rig_class)
         with self._lock:
             self._cache[rig_name] = (version, text)
         return version, text
@@ -105,21 +104,48 @@ def _rate(ws: WebSocket, runtime: Runtime) -> float | None:
 
 
 async def _paced(ws: WebSocket, period: float, timeout: float, next_message) -> None:
-    """Send ``next_message()`` (None = nothing new) every ``period`` s until the client leaves."""
+    """Send ``next_message()`` (None = nothing new) every ``period`` s until the client leaves.
+
+    Ticks are on the grid ``k * period`` of the loop clock, shared by every client at that rate:
+    their timers come due in the same event-loop iteration (one wake-up for all, and a new
+    snapshot is encoded once for all of them). A client that fell behind (slow socket) is sent
+    to at once and then goes on at the next grid tick, never in a burst to catch up.
+
+    Per tick this costs one timer and one future: the send is bounded by ``asyncio.timeout``
+    (no task per send, as ``wait_for`` makes), and the pause is a future that the receiver
+    resolves early when the client goes away (a closed socket releases its lease at once,
+    whatever the rate).
+    """
     loop = asyncio.get_running_loop()
     receiver = asyncio.create_task(_receive_until_closed(ws))
+    pause: list[asyncio.Future | None] = [None]
+
+    def wake(_task: asyncio.Task) -> None:
+        fut = pause[0]
+        if fut is not None and not fut.done():
+            fut.set_result(None)
+
+    receiver.add_done_callback(wake)
     try:
-        next_t = loop.time()
+        tick = math.floor(loop.time() / period)
         while not receiver.done():
             text = next_message()
             if text is not None:
-                await asyncio.wait_for(ws.send_text(text), timeout)
-            next_t += period
-            delay = next_t - loop.time()
-            if delay < 0:  # fell behind (slow socket): no burst to catch up
-                next_t = loop.time()
-                delay = 0.0
-            await asyncio.wait({receiver}, timeout=delay)
+                async with asyncio.timeout(timeout):
+                    await ws.send_text(text)
+            tick += 1
+            now = loop.time()
+            if tick * period < now:  # fell behind: at once, then on the grid again
+                tick = math.floor(now / period)
+            if receiver.done():
+                break
+            fut = pause[0] = loop.create_future()
+            timer = loop.call_at(tick * period, _resolve, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+                pause[0] = None
     except (WebSocketDisconnect, TimeoutError, RuntimeError, OSError):
         pass
     except Exception as exc:  # uvicorn's ClientDisconnected and friends
@@ -129,6 +155,11 @@ async def _paced(ws: WebSocket, period: float, timeout: float, next_message) -> 
         receiver.cancel()
         with contextlib.suppress(Exception):
             await ws.close()
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 @router.websocket("/ws/events")
@@ -151,7 +182,7 @@ async def events_stream(ws: WebSocket) -> None:
             return None
         if events:
             state["last"] = events[-1]["id"]
-        return EventsMessage(events=json_safe(events), missed=missed).model_dump_json()
+        return message_json(EventsMessage, {"type": "events", "events": events, "missed": missed})
 
     await _paced(ws, 0.05, runtime.settings.ws_send_timeout_s, next_message)
 
@@ -174,7 +205,7 @@ async def jobs_stream(ws: WebSocket) -> None:
                 changed.append(job)
         if not changed:
             return None
-        return JobsMessage(jobs=json_safe(changed)).model_dump_json()
+        return message_json(JobsMessage, {"type": "jobs", "jobs": changed})
 
     await _paced(ws, 0.2, runtime.settings.ws_send_timeout_s, next_message)
 

@@ -1,17 +1,20 @@
 """The messages of the /ws streams as pydantic models: the frontend's contract, made explicit.
 
-:mod:`server.streams` serialises every message through these models (a snapshot that does not
-fit its model is a server bug and fails loudly), and ``GET /api/schema/ws`` returns their JSON
-schema (also listed in the OpenAPI components). Units are in the field names; NaN is sent as
-``null``.
+:mod:`server.streams` encodes every message with :func:`message_json` (one pass in pydantic's
+serialiser; numpy values become plain JSON, NaN and ±inf ``null``) and checks the text against its
+model (a snapshot that does not fit its model is a server bug and fails loudly); ``GET
+/api/schema/ws`` returns their JSON schema (also listed in the OpenAPI components). Units are in
+the field names.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
+import numpy as np
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic_core import to_json
 
 from server.api.deps import ViewerDep
 
@@ -164,11 +167,36 @@ WS_MESSAGES: dict[str, type[BaseModel]] = {
 }
 
 
+def _plain(value: Any) -> Any:
+    # to_json's fallback for what it cannot serialise itself (its output is serialised again).
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serialisable in a ws message: {type(value).__name__}")
+
+
+def message_json(model: type[BaseModel] | None, message: dict[str, Any]) -> str:
+    """The JSON text of ``message`` (numpy → plain JSON, non-finite floats → ``null``, keys as
+    strings), checked against ``model`` (None: an untyped message, nothing to check).
+
+    The check parses the text that is sent, so what a client receives is what the schema says;
+    pydantic.ValidationError when it is not.
+    """
+    text = to_json(message, inf_nan_mode="null", fallback=_plain).decode()
+    if model is not None:
+        model.model_validate_json(text)
+    return text
+
+
 def state_message(rig: str, seq: int, state: dict[str, Any], rig_class: str = "") -> str:
-    """The JSON text of a state message of ``rig`` (validated against the model of its rig
-    class, :data:`STATE_MESSAGES`; untyped :class:`StateMessage` for any other rig)."""
-    model = STATE_MESSAGES.get(rig_class, StateMessage)
-    return model.model_validate({"rig": rig, "seq": seq, "state": state}).model_dump_json()
+    """The JSON text of a state message of ``rig``, checked against the model of its rig
+    class (:data:`STATE_MESSAGES`). Any other rig's state is untyped (:class:`StateMessage`:
+    its envelope is this function's own, so there is nothing to check)."""
+    if not isinstance(state, dict):
+        raise TypeError(f"rig {rig!r} published a {type(state).__name__} state, not a dict")
+    model = STATE_MESSAGES.get(rig_class)
+    return message_json(model, {"type": "state", "rig": rig, "seq": int(seq), "state": state})
 
 
 class WsSchemaOut(BaseModel):
