@@ -336,3 +336,42 @@ def test_estop_is_reported_latched_only_once_every_rig_is_safe(tmp_path):
         h = c.get("/api/health", headers=auth(VIEWER)).json()
         assert h["status"] == "ok" and not h["estop"]["latched"]
         assert h["estop"]["rigs_safe"] == {"magnetic": False, "soft": False}
+
+
+def test_body_limit_answers_before_the_route_with_its_own_message(client, settings):
+    limit = settings.max_body_bytes
+    body = b"x" * (limit + 1)
+    r = client.post("/api/runs/compare", content=body, headers=auth())
+    assert r.status_code == 413
+    assert r.json() == {"detail": f"request body over {limit} bytes"}
+    r = client.post("/api/runs/compare", content=b"{}", headers={**auth(), "Content-Length": "2x"})
+    assert r.status_code == 400 and r.json() == {"detail": "bad Content-Length"}
+    # at the limit the route sees the body (and answers about its content, not its size)
+    r = client.post(
+        "/api/runs/compare",
+        content=b'{"run_ids": []}',
+        headers={**auth(), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 422
+
+
+def test_login_link_sets_the_cookie_only_for_a_valid_token(client):
+    client.cookies.clear()
+    r = client.get(f"/api/health?token={VIEWER}")
+    assert r.status_code == 200
+    assert r.headers.get_list("set-cookie") == [
+        f"softmag_token={VIEWER}; HttpOnly; Path=/; SameSite=strict"
+    ]
+    client.cookies.clear()
+    # any page of the login link logs in, whatever the page answers
+    r = client.get(f"/api/no-such-page?token={VIEWER}")
+    assert r.status_code == 404 and r.headers.get_list("set-cookie")
+    client.cookies.clear()
+    # a wrong token, or a token sent otherwise than in the link, sets nothing
+    r = client.get("/api/health?token=wrong")
+    assert r.status_code == 401 and not r.headers.get_list("set-cookie")
+    r = client.get("/api/health", headers=auth(VIEWER))
+    assert r.status_code == 200 and not r.headers.get_list("set-cookie")
+    r = client.get("/api/runs?limit=1", headers=auth(VIEWER))
+    assert r.status_code == 200 and not r.headers.get_list("set-cookie")
+    assert not client.cookies

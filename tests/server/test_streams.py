@@ -236,3 +236,102 @@ def test_websocket_accepts_the_login_cookie(client):
             assert ws.receive_json()["rig"] == "magnetic"
     finally:
         client.cookies.clear()
+
+
+_POSE = {"x_mm": 1.0, "y_mm": -2.0, "heading_deg": 30.0}
+_MAGNETIC_STATE = {
+    "t_s": 1.25,
+    "frame": 7,
+    "model": "dipole",
+    "run_id": None,
+    "path": None,
+    "progress": None,
+    "target": _POSE,
+    "measured": _POSE,
+    "true": None,
+    "found": True,
+    "currents_cmd_a": [0.5, -0.5, 0.0, 0.25],
+    "currents_meas_a": [0.5, -0.5, 0.0, float("nan")],
+    "duties": [0.1, -0.1, 0.0, 0.05],
+    "saturated": False,
+    "energised": True,
+    "fault": None,
+    "timing_ms": {"localise": 1.5},
+}
+
+
+def test_state_messages_are_plain_json_and_typed_ones_are_checked():
+    import numpy as np
+    from pydantic import ValidationError
+
+    from server.api.ws_models import MagneticStateMessage, state_message
+
+    # numpy values and non-finite floats of an untyped rig become plain JSON (NaN → null)
+    state = {"x": np.float64("nan"), "v": np.array([1.0, np.inf]), "k": np.int64(3), "t": (1, 2)}
+    msg = json.loads(state_message("soft", np.int64(12), state))
+    assert msg == {
+        "type": "state",
+        "rig": "soft",
+        "seq": 12,
+        "state": {"x": None, "v": [1.0, None], "k": 3, "t": [1, 2]},
+    }
+    # a typed rig's state is checked against its model: what is sent fits the schema
+    text = state_message("magnetic", 5, _MAGNETIC_STATE, "MagneticRig")
+    sent = json.loads(text)
+    assert sent["state"]["currents_meas_a"][3] is None and sent["seq"] == 5
+    MagneticStateMessage.model_validate(sent)
+    with pytest.raises(ValidationError, match="extra"):
+        state_message("magnetic", 6, {**_MAGNETIC_STATE, "surprise": 1}, "MagneticRig")
+    missing = {k: v for k, v in _MAGNETIC_STATE.items() if k != "duties"}
+    with pytest.raises(ValidationError, match="duties"):
+        state_message("magnetic", 7, missing, "MagneticRig")
+    with pytest.raises(TypeError, match="list"):
+        state_message("soft", 8, [1, 2])
+
+
+def test_a_closed_socket_releases_its_lease_at_once_even_at_a_low_rate(live):
+    h = auth(OPERATOR)
+    lease_id = httpx.post(f"{live.http}/api/leases/soft", headers=h).json()["lease_id"]
+    # one message every 10 s: the sender sleeps between ticks, the close must wake it
+    with connect(f"{live.ws}/ws/soft?token={OPERATOR}&lease={lease_id}&rate_hz=0.1") as ws:
+        ws.recv(timeout=2)
+    closed = time.monotonic()
+    while time.monotonic() - closed < 5:
+        r = httpx.post(f"{live.http}/api/leases/soft", json={"holder": "bob"}, headers=h)
+        if r.status_code == 200:
+            break
+        time.sleep(0.02)
+    assert r.status_code == 200 and time.monotonic() - closed < 2.0
+
+
+def test_clients_at_one_rate_share_the_tick_and_the_encoding(live, monkeypatch):
+    import server.streams as streams
+
+    encoded = []
+    original = streams.state_message
+
+    def counting(*a, **k):
+        encoded.append(a[1])
+        return original(*a, **k)
+
+    monkeypatch.setattr(streams, "state_message", counting)
+    counts = [0] * 6
+
+    def reader(i):
+        with connect(f"{live.ws}/ws/soft?token={VIEWER}&rate_hz=20") as ws:
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                ws.recv(timeout=2)
+                counts[i] += 1
+
+    threads = [threading.Thread(target=reader, args=(i,)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    # 6 clients x ~20 messages from about one encoding per tick: not one per client, nor one
+    # per snapshot (the loop publishes 200 snapshots/s); margins for a loaded shared machine
+    assert min(counts) >= 8 and max(counts) <= 24, counts
+    assert len(encoded) <= 0.5 * sum(counts), (len(encoded), counts)
+    assert len(set(encoded)) == len(encoded)  # each version encoded once
+    assert live.app.state.runtime.rigs["soft"].state.version > 3 * len(encoded)
