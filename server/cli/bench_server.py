@@ -1,10 +1,12 @@
 """``softmag bench server``: loop jitter with and without streaming/REST load.
 
-Starts the server (both simulated rigs, real time; each twin in its own process unless
-``--inline-twins``) on an ephemeral localhost port in this process, measures each loop's jitter
-over ``--seconds`` with no clients (the baseline), then again while a separate load process keeps
-``--clients`` websocket clients on ``/ws/<rig>`` at ``--rate-hz`` and sends ``--rest-rps`` REST
-requests per second. Goal: the loaded p99 within 1 ms of the baseline p99.
+Starts the server (both simulated rigs, real time; each rig and each twin in its own process unless
+``--inline-rigs`` / ``--inline-twins`` ask for the older layouts) on an ephemeral localhost port,
+measures each loop's jitter over ``--seconds`` with no clients (the baseline), then again while a
+separate load process keeps ``--clients`` websocket clients on ``/ws/<rig>`` at ``--rate-hz`` and
+sends ``--rest-rps`` REST requests per second; ``--repeats`` such pairs alternate and the figures
+are medians over them (with each repeat's Δp99 shown for the spread). Goal: the loaded p99 within
+1 ms of the baseline p99.
 
 Jitter is p50/p99 of |start − scheduled start| (:class:`server.loops.thread.LoopStats`): for the
 fixed-rate loops the schedule is the period; for the camera-paced magnetic loop it is the frame's
@@ -41,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="user TOML file over the defaults")
     parser.add_argument("--seconds", type=float, default=10.0, help="measurement per phase, s")
     parser.add_argument("--warmup", type=float, default=3.0, help="settling before each phase, s")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="no-load/load phase pairs (figures: medians)"
+    )
     parser.add_argument("--clients", type=int, default=20, help="websocket clients under load")
     parser.add_argument("--rate-hz", type=float, default=50.0, help="stream rate per client")
     parser.add_argument("--rest-rps", type=float, default=200.0, help="REST requests per second")
@@ -190,6 +195,22 @@ def _loop_figures(runtime: Any) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _median(phases: list[dict[str, Any]]) -> dict[str, Any]:
+    """The phases' figures with every number replaced by its median over the phases."""
+    import numpy as np
+
+    first = phases[0]
+    out: dict[str, Any] = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = _median([p[key] for p in phases])
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            out[key] = float(np.median([p[key] for p in phases]))
+        else:
+            out[key] = value
+    return out
+
+
 def _reset(runtime: Any) -> None:
     for rig in runtime.rigs.values():
         for loop in rig.loops.values():
@@ -208,6 +229,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.warmup < 0 or args.clients < 0 or args.rest_rps < 0:
         raise CommandError("--seconds must be > 0; --warmup, --clients, --rest-rps >= 0")
+    if not 1 <= args.repeats <= 20:
+        raise CommandError("--repeats must be in [1, 20]")
     if not 0 < args.rate_hz <= 200:
         raise CommandError("--rate-hz must be in (0, 200]")
     wanted = {r.strip() for r in args.rigs.split(",") if r.strip()}
@@ -259,44 +282,59 @@ def run(args: argparse.Namespace) -> int:
     base = f"http://127.0.0.1:{port}"
     runtime = app.state.runtime
     load_avg = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    idle_phases: list[dict[str, Any]] = []
+    load_phases: list[dict[str, Any]] = []
+    generators: list[dict[str, Any]] = []
+    ctx = mp.get_context("spawn")
     try:
-        time.sleep(args.warmup)
-        _reset(runtime)
-        time.sleep(args.seconds)
-        idle = _loop_figures(runtime)
-
-        ctx = mp.get_context("spawn")
-        q = ctx.Queue()
-        proc = ctx.Process(
-            target=_load_process,
-            args=(
-                base,
-                sorted(wanted),
-                args.clients,
-                args.rate_hz,
-                args.rest_rps,
-                args.warmup + args.seconds,
-                q,
-            ),
-        )
-        proc.start()
-        time.sleep(args.warmup)
-        _reset(runtime)
-        time.sleep(args.seconds)
-        loaded = _loop_figures(runtime)
-        load = q.get(timeout=args.warmup + args.seconds + 60)
-        proc.join(30)
+        # Alternate no-load and load phases: slow drifts of the machine (other tenants, thermal)
+        # then hit both conditions alike, and the spread across repeats shows the noise.
+        for _ in range(args.repeats):
+            time.sleep(args.warmup)
+            _reset(runtime)
+            time.sleep(args.seconds)
+            idle_phases.append(_loop_figures(runtime))
+            q = ctx.Queue()
+            proc = ctx.Process(
+                target=_load_process,
+                args=(
+                    base,
+                    sorted(wanted),
+                    args.clients,
+                    args.rate_hz,
+                    args.rest_rps,
+                    args.warmup + args.seconds,
+                    q,
+                ),
+            )
+            proc.start()
+            time.sleep(args.warmup)
+            _reset(runtime)
+            time.sleep(args.seconds)
+            load_phases.append(_loop_figures(runtime))
+            generators.append(q.get(timeout=args.warmup + args.seconds + 60))
+            proc.join(30)
     finally:
         server.should_exit = True
         thread.join(30)
-    if "error" in load:
-        raise CommandError(f"load process failed: {load['error']}")
-    rates = load.pop("ws_messages_per_client_per_s")
+    failed = [g["error"] for g in generators if "error" in g]
+    if failed:
+        raise CommandError(f"load process failed: {failed[0]}")
+    idle, loaded = _median(idle_phases), _median(load_phases)
+    rates = [r for g in generators for r in g.pop("ws_messages_per_client_per_s")]
+    load = _median(generators)
     load["ws_clients"] = args.clients
     load["ws_rate_hz_asked"] = args.rate_hz
     load["ws_rate_hz_min"] = min(rates) if rates else 0.0
     load["ws_rate_hz_mean"] = sum(rates) / len(rates) if rates else 0.0
     delta = {name: loaded[name]["jitter_p99_ms"] - idle[name]["jitter_p99_ms"] for name in idle}
+    per_repeat = {
+        name: [
+            b[name]["jitter_p99_ms"] - a[name]["jitter_p99_ms"]
+            for a, b in zip(idle_phases, load_phases, strict=True)
+        ]
+        for name in idle
+    }
     result = {
         "seconds": args.seconds,
         "rigs": sorted(wanted),
@@ -308,8 +346,12 @@ def run(args: argparse.Namespace) -> int:
         "loop_nice": settings.loop_nice,
         "process_nice": settings.process_nice,
         "nice_problem": nice_problem,
+        "repeats": args.repeats,
         "no_load": idle,
         "load": loaded,
+        "no_load_phases": idle_phases,
+        "load_phases": load_phases,
+        "p99_delta_ms_per_repeat": per_repeat,
         "load_generator": load,
         "p99_delta_ms": delta,
         "goal_p99_delta_ms": 1.0,
@@ -326,7 +368,7 @@ def run(args: argparse.Namespace) -> int:
         f"{settings.process_nice}, twins {settings.rigs.twin_nice}"
         + (f" ({nice_problem})" if nice_problem else ""),
         "jitter = |start − scheduled start| (magnetic: frame arrival → loop has it); 0 = no load, "
-        "L = load",
+        f"L = load; medians over {args.repeats} alternating phase pairs",
         f"{'loop':18s} {'nominal':>8s} {'rate 0':>8s} {'p50 0':>8s} {'p99 0':>8s} "
         f"{'rate L':>8s} {'p50 L':>8s} {'p99 L':>8s} {'Δp99':>7s} goal",
     ]
@@ -338,6 +380,12 @@ def run(args: argparse.Namespace) -> int:
             f"{a['jitter_p50_ms']:6.3f}ms {a['jitter_p99_ms']:6.3f}ms {b['rate_hz']:6.1f}Hz "
             f"{b['jitter_p50_ms']:6.3f}ms {b['jitter_p99_ms']:6.3f}ms {delta[name]:+6.3f} {verdict}"
         )
+    lines.append(
+        "Δp99 per repeat (ms): "
+        + "; ".join(
+            f"{name} " + " ".join(f"{d:+.2f}" for d in ds) for name, ds in per_repeat.items()
+        )
+    )
     lines.append("not jitter, shown for control (p99, no load → load):")
     for name in idle:
         a, b = idle[name], loaded[name]

@@ -40,6 +40,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -222,6 +223,8 @@ def _child_main(
     uplink = _Uplink(up, down)
     try:
         settings = Settings.model_validate(settings_data)
+        # The loops share this interpreter with the command and uplink threads: switch often.
+        sys.setswitchinterval(settings.gil_switch_interval_s)
         if kind in BUILDERS:
             builder = BUILDERS[kind]
         else:  # "module:function" (tests build small rigs this way)
@@ -303,10 +306,14 @@ class RemoteLoop:
         self._rig._request("fast", "set", ("loops", self.name, "nice"), (value,))
 
 
-# Methods that must not wait behind a slow command (the *fast* channel).
+# Methods that must not wait behind a slow command (the *fast* channel): the e-stop and status,
+# and cheap reads that periodic views (viser, benchmarks) make.
 FAST_METHODS = frozenset(
-    {"estop_now", "estop_settle", "estop", "safe", "reset_estop", "status", "require_ready"}
-)
+    {
+        "estop_now", "estop_settle", "estop", "safe", "reset_estop", "status", "require_ready",
+        "active_path", "latency_figures", "model_names",
+    }
+)  # fmt: skip
 FAST_ATTRIBUTES = frozenset({"latched", "safe_confirmed", "active_run", "model_name"})
 # Attributes fixed when the rig is built: fetched once (the field models are megabytes).
 CONSTANT_ATTRIBUTES = frozenset({"models", "params", "limits"})
@@ -423,7 +430,10 @@ class RemoteRig:
             try:
                 msg = self._up.recv()
             except (OSError, EOFError):
-                self._broken = self._broken or f"process exited ({self._proc.exitcode})"
+                if self._broken is None:  # not asked to stop: the process died
+                    self._proc.join(1.0)
+                    self._broken = f"process exited (exit code {self._proc.exitcode})"
+                    self._events.emit("error", self.name, f"rig process {self.pid}: {self._broken}")
                 with self._applied_cond:
                     self._applied_cond.notify_all()
                 return

@@ -35,6 +35,7 @@ import importlib
 import multiprocessing as mp
 import os
 import signal
+import sys
 import threading
 import traceback
 from collections.abc import Callable
@@ -104,6 +105,9 @@ class TwinSpec:
     nice : int or None
         Scheduling niceness of the child (Linux; negative needs CAP_SYS_NICE). The twin stands in
         for hardware that never waits for the station's CPU.
+    switch_interval_s : float
+        The child's ``sys.setswitchinterval``: a command should not wait 5 ms (Python's
+        default) for the renderer to let go of the interpreter.
     name : str
         Process name (for ``ps`` and messages).
     """
@@ -117,6 +121,7 @@ class TwinSpec:
     tick: str | None = None
     tick_s: float = 0.002
     nice: int | None = None
+    switch_interval_s: float = 0.0005
     name: str = "twin"
 
 
@@ -168,6 +173,7 @@ def _tick(devices: Any, tick: Callable[[Any], None], period_s: float, stop) -> N
 def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_name: str | None):
     # Ctrl-C in a terminal reaches the whole process group: the parent decides when we stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.setswitchinterval(spec.switch_interval_s)
     if spec.nice is not None:
         try:
             os.setpriority(os.PRIO_PROCESS, 0, spec.nice)

@@ -107,6 +107,14 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
         rig.require_ready()
     status = rig.status()
     assert status["faults"] and status["faults"][0]["loop"] == "process"
+    def died_logged():
+        logged, _ = events.since(0)
+        return any("rig process" in e["message"] and e["level"] == "error" for e in logged)
+
+    deadline = time.monotonic() + 5
+    while not died_logged() and time.monotonic() < deadline:
+        time.sleep(0.02)  # the uplink thread reads the end of the pipe
+    assert died_logged()
     rig.stop()  # nothing left to stop: returns
 
 
