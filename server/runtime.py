@@ -101,6 +101,7 @@ def build_runtime(settings: Settings, rig_factory: RigFactory) -> Runtime:
     for rig in rigs.values():
         for loop in rig.loops.values():
             loop.nice = settings.loop_nice
+            loop.rt_priority = settings.loop_rt_priority or None
     started: list[Rig] = []
     try:
         for rig in rigs.values():

@@ -28,6 +28,7 @@ class RigModes(BaseModel):
     rig_process: bool = True
     twin_process: bool = True
     twin_nice: int = Field(default=-10, ge=-20, le=19)
+    twin_rt_priority: int = Field(default=40, ge=0, le=99)
     magnetic_models: list[str] = Field(min_length=1)
     magnetic_model: str
     magnetic_rate_hz: float = Field(gt=0, le=1000)
@@ -75,6 +76,7 @@ class Settings(BaseModel):
     job_workers: int = Field(ge=1, le=8)
     gil_switch_interval_s: float = Field(gt=0, le=0.1)
     loop_nice: int = Field(ge=-20, le=19)
+    loop_rt_priority: int = Field(ge=0, le=99)
     process_nice: int = Field(ge=-20, le=19)
     max_path_points: int = Field(ge=2)
     max_body_bytes: int = Field(ge=1000)

@@ -195,6 +195,13 @@ def _loop_figures(runtime: Any) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _stats_of(rig: Any) -> list[Any]:
+    try:
+        return [loop.stats() for loop in rig.loops.values()]
+    except Exception:  # the rig's process already stopped
+        return []
+
+
 def _median(phases: list[dict[str, Any]]) -> dict[str, Any]:
     """The phases' figures with every number replaced by its median over the phases."""
     import numpy as np
@@ -314,6 +321,10 @@ def run(args: argparse.Namespace) -> int:
             load_phases.append(_loop_figures(runtime))
             generators.append(q.get(timeout=args.warmup + args.seconds + 60))
             proc.join(30)
+        rt_problem = next(
+            (st.rt_error for r in runtime.rigs.values() for st in _stats_of(r) if st.rt_error),
+            None,
+        )
     finally:
         server.should_exit = True
         thread.join(30)
@@ -344,6 +355,8 @@ def run(args: argparse.Namespace) -> int:
         "load_average_before": os.getloadavg(),
         "gil_switch_interval_s": settings.gil_switch_interval_s,
         "loop_nice": settings.loop_nice,
+        "loop_rt_priority": settings.loop_rt_priority,
+        "rt_problem": rt_problem,
         "process_nice": settings.process_nice,
         "nice_problem": nice_problem,
         "repeats": args.repeats,
@@ -364,7 +377,9 @@ def run(args: argparse.Namespace) -> int:
         f"{'in their own processes' if settings.rigs.rig_process else 'in the server process'}"
         f", twins {'in their own processes' if settings.rigs.twin_process else 'inline'}; "
         "load average "
-        f"before: {load_avg}; niceness: loops {settings.loop_nice}, server "
+        f"before: {load_avg}; loops SCHED_FIFO {settings.loop_rt_priority or 'off'}"
+        + (f" ({rt_problem})" if rt_problem else "")
+        + f"; niceness: loops {settings.loop_nice}, server "
         f"{settings.process_nice}, twins {settings.rigs.twin_nice}"
         + (f" ({nice_problem})" if nice_problem else ""),
         "jitter = |start − scheduled start| (magnetic: frame arrival → loop has it); 0 = no load, "

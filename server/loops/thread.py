@@ -30,7 +30,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from server.clock import Clock
+from server.clock import Clock, WallClock
 
 T = TypeVar("T")
 
@@ -139,6 +139,8 @@ class LoopStats:
         The last fault's message.
     nice, nice_error : int or None, str or None
         The thread's scheduling niceness asked for, and why it could not be set.
+    rt_priority, rt_error : int or None, str or None
+        The real-time (SCHED_FIFO) priority asked for, and why it could not be set.
     """
 
     name: str
@@ -158,6 +160,8 @@ class LoopStats:
     fault: str | None
     nice: int | None = None
     nice_error: str | None = None
+    rt_priority: int | None = None
+    rt_error: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -194,6 +198,14 @@ class LoopThread:
         Scheduling niceness of this thread (Linux, −20…19; negative needs CAP_SYS_NICE). A loop
         thread woken on time should get a core before request handlers and other processes do;
         if the system refuses, the loop runs at the default and :attr:`nice_error` says why.
+    rt_priority : int, optional
+        Run the thread under the real-time policy SCHED_FIFO at this priority (Linux, 1…99; needs
+        CAP_SYS_NICE). A waking FIFO thread takes a core from any ordinary thread at once, where
+        niceness only weighs its share; the kernel's real-time throttling (by default 95 % of each
+        second) still leaves ordinary threads some CPU if a loop should ever spin. Under FIFO the
+        thread sleeps without the wall clock's final spin (real-time sleeps have no timer slack).
+        If the system refuses, the loop runs under the ordinary policy and :attr:`rt_error`
+        says why.
     """
 
     def __init__(
@@ -209,6 +221,7 @@ class LoopThread:
         window: int = 2000,
         input_times: Callable[[], tuple[float, float] | None] | None = None,
         nice: int | None = None,
+        rt_priority: int | None = None,
     ) -> None:
         if period_s is not None and not (np.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s must be a finite positive number or None, got {period_s}")
@@ -249,6 +262,11 @@ class LoopThread:
             raise ValueError(f"nice must be in [-20, 19], got {nice}")
         self.nice = None if nice is None else int(nice)
         self.nice_error: str | None = None
+        if rt_priority is not None and not 1 <= int(rt_priority) <= 99:
+            raise ValueError(f"rt_priority must be in [1, 99], got {rt_priority}")
+        self.rt_priority = None if rt_priority is None else int(rt_priority)
+        self.rt_error: str | None = None
+        self._realtime = False
         self._stats_cache: tuple[float, LoopStats] | None = None
 
     # ---------------------------------------------------------------- control
@@ -308,12 +326,26 @@ class LoopThread:
 
     # ---------------------------------------------------------------- the thread
     def _apply_nice(self) -> None:
-        if self.nice is None:
-            return
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-        except (OSError, AttributeError) as exc:
-            self.nice_error = f"{type(exc).__name__}: {exc}"
+        if self.nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except (OSError, AttributeError) as exc:
+                self.nice_error = f"{type(exc).__name__}: {exc}"
+        if self.rt_priority is not None:
+            try:
+                param = os.sched_param(self.rt_priority)
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, param)
+                self._realtime = True
+            except (OSError, AttributeError) as exc:
+                self.rt_error = f"{type(exc).__name__}: {exc}"
+
+    def _sleep_until(self, t: float) -> None:
+        if self._realtime and isinstance(self._clock, WallClock):
+            remaining = t - self._clock.now()
+            if remaining > 0:
+                time.sleep(remaining)  # a FIFO thread wakes within tens of µs: no spin
+        else:
+            self._clock.sleep_until(t)
 
     def _run(self) -> None:
         self._apply_nice()
@@ -323,7 +355,7 @@ class LoopThread:
         last_start: float | None = None
         while not self._stop.is_set():
             if period is not None:
-                clock.sleep_until(next_t)
+                self._sleep_until(next_t)
             start = clock.now()
             if period is not None:
                 lateness = start - next_t
@@ -341,7 +373,7 @@ class LoopThread:
                 else:
                     out = None
                     if period is None:
-                        clock.sleep_until(start + self.nominal_period_s)
+                        self._sleep_until(start + self.nominal_period_s)
                 if out is not None:
                     self.snapshots.set(out)
             except Exception as exc:
@@ -359,7 +391,7 @@ class LoopThread:
                         except Exception:
                             pass
                 if period is None:
-                    clock.sleep_until(start + self.nominal_period_s)
+                    self._sleep_until(start + self.nominal_period_s)
             end = clock.now()
             duration = end - start
             if self._input_times is not None:
@@ -410,7 +442,11 @@ class LoopThread:
         if max_age_s > 0 and cached is not None and time.monotonic() - cached[0] < max_age_s:
             # The window's figures may lag; the state and fault never do (e-stop, faults).
             return dataclasses.replace(
-                cached[1], state=self._state(), fault=self._fault, nice_error=self.nice_error
+                cached[1],
+                state=self._state(),
+                fault=self._fault,
+                nice_error=self.nice_error,
+                rt_error=self.rt_error,
             )
         stats = self._compute_stats()
         self._stats_cache = (time.monotonic(), stats)
@@ -464,6 +500,8 @@ class LoopThread:
             fault=fault,
             nice=self.nice,
             nice_error=self.nice_error,
+            rt_priority=self.rt_priority if self._realtime else None,
+            rt_error=self.rt_error,
         )
 
     def reset_stats(self) -> None:

@@ -26,7 +26,13 @@ def _start_twin(builder: Any, settings: Settings, clock: WallClock) -> Any:
     from server.sim.twin_process import TwinError
 
     try:
-        return builder(settings.config, settings.rigs.seed, clock, nice=settings.rigs.twin_nice)
+        return builder(
+            settings.config,
+            settings.rigs.seed,
+            clock,
+            nice=settings.rigs.twin_nice,
+            rt_priority=settings.rigs.twin_rt_priority or None,
+        )
     except TwinError as exc:
         raise RigConfigError(f"the simulated twin did not start: {exc}") from exc
 

@@ -235,6 +235,7 @@ def _child_main(
         rig = builder(settings, StoreLink(uplink), EventLink(uplink))
         for loop in rig.loops.values():
             loop.nice = settings.loop_nice
+            loop.rt_priority = settings.loop_rt_priority or None
     except Exception as exc:
         control.send(("failed", _portable(exc), traceback.format_exc()))
         return

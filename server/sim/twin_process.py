@@ -105,6 +105,11 @@ class TwinSpec:
     nice : int or None
         Scheduling niceness of the child (Linux; negative needs CAP_SYS_NICE). The twin stands in
         for hardware that never waits for the station's CPU.
+    rt_priority : int or None
+        Run the child under SCHED_FIFO at this priority (1-99; needs CAP_SYS_NICE), below the
+        loops': on a saturated machine the simulation must still keep real time, as hardware
+        would, or its lateness shows up as the loops'. Refused → ordinary scheduling at ``nice``,
+        reported in :attr:`TwinProcess.nice_error`.
     switch_interval_s : float
         The child's ``sys.setswitchinterval``: a command should not wait 5 ms (Python's
         default) for the renderer to let go of the interpreter.
@@ -121,6 +126,7 @@ class TwinSpec:
     tick: str | None = None
     tick_s: float = 0.002
     nice: int | None = None
+    rt_priority: int | None = None
     switch_interval_s: float = 0.0005
     name: str = "twin"
 
@@ -179,6 +185,12 @@ def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_
             os.setpriority(os.PRIO_PROCESS, 0, spec.nice)
         except OSError:
             pass  # reported by the parent, which tries the same before starting us
+    rt_error = None
+    if spec.rt_priority is not None:
+        try:  # before any thread starts: threads inherit the policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.rt_priority))
+        except (OSError, AttributeError) as exc:
+            rt_error = f"twin SCHED_FIFO {spec.rt_priority} not applied: {exc}"
     from server.clock import WallClock
 
     try:
@@ -187,7 +199,7 @@ def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_
     except Exception as exc:
         cmd.send(("failed", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
         return
-    cmd.send(("ready", info, os.getpid()))
+    cmd.send(("ready", info, os.getpid(), rt_error))
     stop = threading.Event()
     publisher = None
     if spec.frames is not None and frames is not None and shm_name is not None:
@@ -252,6 +264,7 @@ class TwinProcess:
         self.info: dict[str, Any] = {}
         self.pid: int | None = None
         self.nice_error: str | None = None
+        self.rt_error: str | None = None
         self._lock = threading.Lock()
         self._proc: Any = None
         self._cmd: Connection | None = None
@@ -294,7 +307,7 @@ class TwinProcess:
         if msg[0] != "ready":
             self.close()
             raise TwinError(f"{self.spec.name} could not build its devices: {msg[1]}")
-        _, self.info, self.pid = msg
+        _, self.info, self.pid, self.rt_error = msg
         if self.spec.nice is not None:
             try:
                 if os.getpriority(os.PRIO_PROCESS, self.pid) != self.spec.nice:

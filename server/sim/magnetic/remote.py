@@ -99,7 +99,12 @@ class RemoteTruth:
 
 
 def remote_magnetic_devices(
-    config: Mapping[str, Any], seed: int, clock: Clock, *, nice: int | None = None
+    config: Mapping[str, Any],
+    seed: int,
+    clock: Clock,
+    *,
+    nice: int | None = None,
+    rt_priority: int | None = None,
 ) -> MagneticDevices:
     """The simulated magnetic rig in a child process (see the module docstring).
 
@@ -113,6 +118,8 @@ def remote_magnetic_devices(
         Must be a :class:`~server.clock.WallClock` (the child runs on one).
     nice : int, optional
         Niceness of the child process.
+    rt_priority : int, optional
+        SCHED_FIFO priority of the child process (see :class:`~server.sim.twin_process.TwinSpec`).
     """
     cam = config["magnetic_sim"]["camera"]
     shape = (int(cam["height"]), int(cam["width"]), 3)
@@ -126,6 +133,7 @@ def remote_magnetic_devices(
             frames=FrameSpec(shape),
             tick="server.sim.magnetic.remote:tick",
             nice=nice,
+            rt_priority=rt_priority,
             name="softmag-magnetic-twin",
         )
     ).start()

@@ -80,7 +80,12 @@ class RemotePoseCamera:
 
 
 def remote_soft_devices(
-    config: Mapping[str, Any], seed: int, clock: Clock, *, nice: int | None = None
+    config: Mapping[str, Any],
+    seed: int,
+    clock: Clock,
+    *,
+    nice: int | None = None,
+    rt_priority: int | None = None,
 ) -> SoftDevices:
     """The simulated soft rig in a child process (see the module docstring).
 
@@ -94,6 +99,8 @@ def remote_soft_devices(
         Must be a :class:`~server.clock.WallClock` (the child runs on one).
     nice : int, optional
         Niceness of the child process.
+    rt_priority : int, optional
+        SCHED_FIFO priority of the child process (see :class:`~server.sim.twin_process.TwinSpec`).
     """
     twin = TwinProcess(
         TwinSpec(
@@ -104,6 +111,7 @@ def remote_soft_devices(
             safe="server.sim.soft.remote:make_safe",
             tick="server.sim.soft.remote:tick",
             nice=nice,
+            rt_priority=rt_priority,
             name="softmag-soft-twin",
         )
     ).start()
