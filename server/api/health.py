@@ -56,7 +56,10 @@ class EventsOut(BaseModel):
 
 
 @router.get("/health", response_model=HealthOut, summary="Station status")
-async def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
+def health(runtime: RuntimeDep, who: ViewerDep) -> dict[str, Any]:
+    # A plain function, so FastAPI runs it in its thread pool: a rig in its own process answers
+    # status() (and the e-stop's view of it) over a pipe, which must not stall the event loop
+    # and with it every websocket stream.
     rigs = {name: rig.status() for name, rig in runtime.rigs.items()}
     faulted = any(r["faults"] for r in rigs.values()) or any(
         loop["state"] == "fault" for r in rigs.values() for loop in r["loops"].values()
