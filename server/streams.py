@@ -103,8 +103,11 @@ def _rate(ws: WebSocket, runtime: Runtime) -> float | None:
     return rate
 
 
-async def _paced(ws: WebSocket, period: float, timeout: float, next_message) -> None:
-    """Send ``next_message()`` (None = nothing new) every ``period`` s until the client leaves.
+async def _paced(
+    ws: WebSocket, period: float, timeout: float, next_message, *, in_thread: bool = False
+) -> None:
+    """Send ``next_message()`` (None = nothing new) every ``period`` s until the client leaves;
+    ``in_thread``: it may block (reads the store), so it runs in a worker thread.
 
     Ticks are on the grid ``k * period`` of the loop clock, shared by every client at that rate:
     their timers come due in the same event-loop iteration (one wake-up for all, and a new
@@ -129,7 +132,7 @@ async def _paced(ws: WebSocket, period: float, timeout: float, next_message) -> 
     try:
         tick = math.floor(loop.time() / period)
         while not receiver.done():
-            text = next_message()
+            text = await asyncio.to_thread(next_message) if in_thread else next_message()
             if text is not None:
                 async with asyncio.timeout(timeout):
                     await ws.send_text(text)
@@ -207,7 +210,9 @@ async def jobs_stream(ws: WebSocket) -> None:
             return None
         return message_json(JobsMessage, {"type": "jobs", "jobs": changed})
 
-    await _paced(ws, 0.2, runtime.settings.ws_send_timeout_s, next_message)
+    # The job list reads the stored jobs (SQLite, after the store's pending writes are
+    # committed): off the event loop, so the state streams never wait for the disk.
+    await _paced(ws, 0.2, runtime.settings.ws_send_timeout_s, next_message, in_thread=True)
 
 
 @router.websocket("/ws/{rig_name}")
