@@ -17,6 +17,11 @@ protocol is ours, ASCII lines in the NMEA style so a human can read a capture:
 
 Any refused line is answered ``ERR,<reason>``. The firmware's own watchdog makes ``SAFE,1`` if no
 line arrives for 500 ms, so a dead host cannot leave a pump running.
+
+Replies carry no request number, so a reply that arrives after its request timed out would be
+taken for the next request's. The host therefore names the reply it expects and skips lines of
+another name (counted in :attr:`IOBridge.stale_replies`): a late ``POS`` is never read as the
+``OK`` of a ``SAFE``.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import numpy as np
 import serial
 
 FLAG_OK, FLAG_RANGE, FLAG_FAILED = 0, 1, 2
+MAX_STALE = 4  # late lines skipped before a request gives up
 
 
 class BridgeError(IOError):
@@ -58,22 +64,33 @@ class IOBridge:
     def __init__(self, port: serial.SerialBase, lock: threading.Lock | None = None) -> None:
         self.port = port
         self._lock = lock or threading.Lock()
+        self.stale_replies = 0
 
-    def request(self, body: str) -> list[str]:
-        """Send one command; return the reply's comma-separated fields (first is its name)."""
+    def request(self, body: str, expect: str | None = None) -> list[str]:
+        """Send one command; return its reply's comma-separated fields (first is its name).
+
+        With ``expect``, lines whose name is neither ``expect`` nor ``ERR`` are late replies to
+        earlier requests and are skipped (at most :data:`MAX_STALE` of them).
+        """
         with self._lock:
             self.port.reset_input_buffer()
             self.port.write(frame(body))
-            line = self.port.readline()
-        if not line:
-            raise BridgeError(f"no reply to {body!r}")
-        fields = unframe(line).split(",")
+            for _ in range(MAX_STALE + 1):
+                line = self.port.readline()
+                if not line:
+                    raise BridgeError(f"no reply to {body!r}")
+                fields = unframe(line).split(",")
+                if expect is None or fields[0] in (expect, "ERR"):
+                    break
+                self.stale_replies += 1
+            else:
+                raise BridgeError(f"no {expect} reply to {body!r} among {MAX_STALE + 1} lines")
         if fields[0] == "ERR":
             raise BridgeError(f"bridge refused {body!r}: {','.join(fields[1:])}")
         return fields
 
     def _ok(self, body: str) -> None:
-        fields = self.request(body)
+        fields = self.request(body, "OK")
         if fields != ["OK"]:
             raise BridgeError(f"expected OK to {body!r}, got {fields}")
 
@@ -83,7 +100,7 @@ class IOBridge:
         self._ok("STEP," + ",".join(map(str, s)) + f",{int(max_speed)}")
 
     def stepper_positions(self) -> np.ndarray:
-        fields = self.request("POS?")
+        fields = self.request("POS?", "POS")
         if fields[0] != "POS" or len(fields) != 5:
             raise BridgeError(f"bad POS reply {fields}")
         return np.array([int(v) for v in fields[1:]])
@@ -99,7 +116,7 @@ class IOBridge:
 
     def pressures(self) -> tuple[np.ndarray, np.ndarray]:
         """(pressures (2,) Pa, flags (2,) int)."""
-        fields = self.request("PRES?")
+        fields = self.request("PRES?", "PRES")
         if fields[0] != "PRES" or len(fields) != 5:
             raise BridgeError(f"bad PRES reply {fields}")
         return np.array([float(v) for v in fields[1:3]]), np.array([int(v) for v in fields[3:]])

@@ -175,9 +175,18 @@ class BridgeEmulator(PtyDevice):
         self.pressures = [101325, 101325]
         self.flags = [0, 0]
         self.safe_calls: list[int] = []
+        # A reply to an earlier request, delivered just before the next one's (a late reply the
+        # host's flush missed): set it to test how the host resynchronises.
+        self.late = b""
         super().__init__()
 
     def parse(self, buffer: bytes) -> tuple[int, bytes]:
+        used, reply = self._answer(buffer)
+        if reply and self.late:
+            reply, self.late = self.late + reply, b""
+        return used, reply
+
+    def _answer(self, buffer: bytes) -> tuple[int, bytes]:
         end = buffer.find(b"\n")
         if end < 0:
             return 0, b""

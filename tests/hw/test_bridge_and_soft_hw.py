@@ -55,6 +55,17 @@ def test_pneumatics_duties_in_permille_and_flagged_readings_are_nan(rig):
     assert bridge_emu.pumps == [0, 0] and bridge_emu.vents == [1, 1]
 
 
+def test_a_late_reply_is_skipped_not_taken_for_the_next_one(rig):
+    bridge_emu, _, bridge, _ = rig
+    bridge_emu.late = bridge_emu._say("POS,1,2,3,4")  # reply to a POS? that had timed out
+    bridge.safe(vent=True)  # expects OK: the POS line before it is skipped
+    assert bridge_emu.safe_calls[-1] == 1 and bridge.stale_replies == 1
+    bridge_emu.late = bridge_emu._say("OK")
+    pressures, flags = bridge.pressures()
+    assert pressures.tolist() == [101325.0, 101325.0] and flags.tolist() == [0, 0]
+    assert bridge.stale_replies == 2
+
+
 def test_refusal_and_silence_raise(rig):
     bridge_emu, _, bridge, _ = rig
     with pytest.raises(BridgeError, match="refused"):

@@ -31,6 +31,9 @@ def test_soft_rig_in_hw_mode_runs_its_loops_and_estops_the_bridge(tmp_path):
                 **cfg["hardware"]["soft"],
                 "bridge_port": bridge.path,
                 "servo_port": bus.path,
+                # The emulators answer from threads of this (busy) test process, which can miss
+                # the firmware's 50 ms; the rig, in its own process, would see that as a fault.
+                "timeout_s": 0.5,
                 "pose_camera_source": video,
             },
         }
@@ -93,7 +96,12 @@ def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_
         s = make_settings(tmp_path)
         video = _needle_video(tmp_path / "top.avi", s.config, 1500)
         cfg = dict(s.config)
-        hw = {**cfg["hardware"]["magnetic"], "port": boards.path, "camera_source": video}
+        hw = {
+            **cfg["hardware"]["magnetic"],
+            "port": boards.path,
+            "camera_source": video,
+            "timeout_s": 0.5,
+        }
         cfg["hardware"] = {**cfg["hardware"], "magnetic": hw}
         s = s.model_copy(
             update={

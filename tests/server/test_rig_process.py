@@ -107,6 +107,7 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
         rig.require_ready()
     status = rig.status()
     assert status["faults"] and status["faults"][0]["loop"] == "process"
+
     def died_logged():
         logged, _ = events.since(0)
         return any("rig process" in e["message"] and e["level"] == "error" for e in logged)
