@@ -30,6 +30,7 @@ from server.api import estop, health, jobs, leases, magnetic, runs, soft, ws_mod
 from server.auth import COOKIE, AuthError, LeaseError
 from server.jobs import JobError
 from server.rigs.base import ModelUnavailable, RigBusy
+from server.rigs.rig_process import RigProcessError
 from server.runtime import RigFactory, Runtime, build_runtime
 from server.settings import Settings
 
@@ -144,6 +145,11 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ModelUnavailable)
     async def _model(request: Request, exc: ModelUnavailable) -> JSONResponse:
         return JSONResponse(status_code=exc.status, content={"detail": str(exc)})
+
+    @app.exception_handler(RigProcessError)
+    async def _rig_process(request: Request, exc: RigProcessError) -> JSONResponse:
+        # The rig's process is gone or not answering: a server fault, not the caller's.
+        return JSONResponse(status_code=503, content={"detail": str(exc)})
 
     @app.exception_handler(JobError)
     async def _job(request: Request, exc: JobError) -> JSONResponse:

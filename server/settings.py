@@ -28,7 +28,7 @@ class RigModes(BaseModel):
     rig_process: bool = True
     twin_process: bool = True
     twin_nice: int = Field(default=-10, ge=-20, le=19)
-    twin_rt_priority: int = Field(default=40, ge=0, le=99)
+    twin_rt_priority: int = Field(default=0, ge=0, le=99)
     magnetic_models: list[str] = Field(min_length=1)
     magnetic_model: str
     magnetic_rate_hz: float = Field(gt=0, le=1000)

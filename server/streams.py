@@ -242,7 +242,7 @@ async def rig_stream(ws: WebSocket, rig_name: str) -> None:
     sent = {"seq": -1}
 
     def next_message() -> str | None:
-        version, text = encoder.encoded(rig_name, rig.state, type(rig).__name__)
+        version, text = encoder.encoded(rig_name, rig.state, rig.rig_class)
         if text is None or version == sent["seq"]:
             return None
         sent["seq"] = version

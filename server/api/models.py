@@ -26,6 +26,16 @@ class RunRef(BaseModel):
     path: str | None
 
 
+class ProcessOut(BaseModel):
+    pid: int | None
+    alive: bool
+
+
+class TwinProcessOut(ProcessOut):
+    nice_error: str | None = None
+    rt_error: str | None = Field(None, description="why SCHED_FIFO could not be applied")
+
+
 class RigStatusOut(BaseModel):
     rig: str
     mode: str
@@ -37,6 +47,12 @@ class RigStatusOut(BaseModel):
     loops: dict[str, LoopStats]  # the loop thread's own dataclass: one definition
     faults: list[dict[str, Any]]
     active_run: RunRef | None
+    process: ProcessOut | None = Field(
+        None, description="the rig's own process (server/rigs/rig_process.py), if it runs in one"
+    )
+    twin: TwinProcessOut | None = Field(
+        None, description="the simulated twin's own process, if it runs in one"
+    )
 
 
 class EStopOut(BaseModel):

@@ -98,7 +98,9 @@ def _out(cmd: dict[str, Any]) -> dict[str, Any]:
 
 
 @router.get("/state", summary="Live state (latest loop snapshot)")
-async def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+def state(rig: SoftRigDep, _who: ViewerDep) -> dict[str, Any]:
+    # A plain def: status() may be a round trip to the rig's process, so FastAPI runs this in
+    # its thread pool and the event loop (every stream) never waits for it.
     version, snap = rig.state.get()
     return json_safe({"seq": version, "state": snap, "status": rig.status()})
 

@@ -60,6 +60,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the simulated twins inside the server process (the old layout, for comparison)",
     )
     parser.add_argument(
+        "--twin-rt-priority",
+        type=int,
+        default=40,
+        help="SCHED_FIFO priority of the twin processes, so a starved simulation does not pass "
+        "for loop lateness (hardware does not share this CPU); 0 = the configured value",
+    )
+    parser.add_argument(
         "--inline-rigs",
         action="store_true",
         help="run the rigs' loops inside the server process (the old layout, for comparison)",
@@ -236,6 +243,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.warmup < 0 or args.clients < 0 or args.rest_rps < 0:
         raise CommandError("--seconds must be > 0; --warmup, --clients, --rest-rps >= 0")
+    if not 0 <= args.twin_rt_priority <= 99:
+        raise CommandError("--twin-rt-priority must be in [0, 99]")
     if not 1 <= args.repeats <= 20:
         raise CommandError("--repeats must be in [1, 20]")
     if not 0 < args.rate_hz <= 200:
@@ -250,6 +259,8 @@ def run(args: argparse.Namespace) -> int:
             n: (getattr(base_settings.rigs, n) if n in wanted else "off")
             for n in ("magnetic", "soft")
         }
+        if args.twin_rt_priority:
+            modes["twin_rt_priority"] = args.twin_rt_priority
         if args.inline_twins:
             modes["twin_process"] = False
         if args.inline_rigs:
@@ -324,6 +335,13 @@ def run(args: argparse.Namespace) -> int:
         rt_problem = next(
             (st.rt_error for r in runtime.rigs.values() for st in _stats_of(r) if st.rt_error),
             None,
+        ) or next(
+            (
+                (r.status().get("twin") or {}).get("rt_error")
+                for r in runtime.rigs.values()
+                if (r.status().get("twin") or {}).get("rt_error")
+            ),
+            None,
         )
     finally:
         server.should_exit = True
@@ -352,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
         "rig_process": settings.rigs.rig_process,
         "twin_process": settings.rigs.twin_process,
         "twin_nice": settings.rigs.twin_nice,
+        "twin_rt_priority": settings.rigs.twin_rt_priority,
         "load_average_before": os.getloadavg(),
         "gil_switch_interval_s": settings.gil_switch_interval_s,
         "loop_nice": settings.loop_nice,
@@ -380,7 +399,8 @@ def run(args: argparse.Namespace) -> int:
         f"before: {load_avg}; loops SCHED_FIFO {settings.loop_rt_priority or 'off'}"
         + (f" ({rt_problem})" if rt_problem else "")
         + f"; niceness: loops {settings.loop_nice}, server "
-        f"{settings.process_nice}, twins {settings.rigs.twin_nice}"
+        f"{settings.process_nice}, twins {settings.rigs.twin_nice} (SCHED_FIFO "
+        f"{settings.rigs.twin_rt_priority or 'off'})"
         + (f" ({nice_problem})" if nice_problem else ""),
         "jitter = |start − scheduled start| (magnetic: frame arrival → loop has it); 0 = no load, "
         f"L = load; medians over {args.repeats} alternating phase pairs",

@@ -80,6 +80,11 @@ class Rig(abc.ABC):
         self._faults: list[dict[str, Any]] = []
         self._stopped = False
 
+    @property
+    def rig_class(self) -> str:
+        """The concrete rig's class name (the ws message model is chosen by it)."""
+        return type(self).__name__
+
     # ---------------------------------------------------------------- to be provided
     @abc.abstractmethod
     def safe(self) -> None:
@@ -275,4 +280,17 @@ class Rig(abc.ABC):
             "active_run": None
             if run is None
             else {"id": run.id, "kind": run.kind, "model": run.model, "path": run.path},
+            "twin": self._twin_status(),
+        }
+
+    def _twin_status(self) -> dict[str, Any] | None:
+        """The twin's own process (server/sim/twin_process.py), if it runs in one."""
+        twin = getattr(self.devices, "twin", None)
+        if twin is None:
+            return None
+        return {
+            "pid": twin.pid,
+            "alive": twin.alive,
+            "nice_error": twin.nice_error,
+            "rt_error": twin.rt_error,
         }

@@ -246,6 +246,7 @@ def _child_main(
         "config_hash": rig.config_hash,
         "loops": list(rig.loops),
         "pid": os.getpid(),
+        "rig_class": type(rig).__name__,
     }
     control.send(("ready", info, ""))
     stop = threading.Event()
@@ -315,7 +316,7 @@ FAST_METHODS = frozenset(
         "active_path", "latency_figures", "model_names",
     }
 )  # fmt: skip
-FAST_ATTRIBUTES = frozenset({"latched", "safe_confirmed", "active_run", "model_name"})
+FAST_ATTRIBUTES = frozenset({"active_run", "model_name"})
 # Attributes fixed when the rig is built: fetched once (the field models are megabytes).
 CONSTANT_ATTRIBUTES = frozenset({"models", "params", "limits"})
 
@@ -363,6 +364,7 @@ class RemoteRig:
         self.seed: int | None = None
         self.config_hash = ""
         self.pid: int | None = None
+        self.rig_class = ""
         self._locks = {"control": threading.Lock(), "fast": threading.Lock()}
         self._conns: dict[str, Connection] = {}
         self._applied = 0  # up messages applied
@@ -418,6 +420,7 @@ class RemoteRig:
             raise RigProcessError(f"rig {self.name} could not be built: {payload}\n{trace}")
         self.name, self.mode, self.seed = payload["name"], payload["mode"], payload["seed"]
         self.config_hash, self.pid = payload["config_hash"], payload["pid"]
+        self.rig_class = payload["rig_class"]  # the ws message model is chosen by it
         self.loops = {n: RemoteLoop(self, n) for n in payload["loops"]}
         threading.Thread(target=self._apply_up, name=f"rig-{self.name}-up", daemon=True).start()
         threading.Thread(
@@ -538,6 +541,22 @@ class RemoteRig:
     def process_alive(self) -> bool:
         return self._proc.is_alive()
 
+    @property
+    def latched(self) -> bool:
+        """The rig's e-stop latch; False for a rig whose process is gone (it latches nothing)."""
+        try:
+            return bool(self._request("fast", "get", ("latched",)))
+        except RigProcessError:
+            return False
+
+    @property
+    def safe_confirmed(self) -> bool:
+        """See :attr:`Rig.safe_confirmed`; False for a rig whose process is gone."""
+        try:
+            return bool(self._request("fast", "get", ("safe_confirmed",)))
+        except RigProcessError:
+            return False
+
     def status(self) -> dict[str, Any]:
         try:
             status = self._request("fast", "call", ("status",))
@@ -545,12 +564,13 @@ class RemoteRig:
             return {
                 "rig": self.name,
                 "mode": self.mode,
-                "estop_latched": None,
-                "estop_safe": None,
+                "estop_latched": False,  # nothing in that process can act on a command now
+                "estop_safe": False,
                 "estop_reason": None,
                 "loops": {},
                 "faults": [{"loop": "process", "message": str(exc), "t_unix_s": time.time()}],
                 "active_run": None,
+                "process": {"pid": self.pid, "alive": self.process_alive},
             }
         status["process"] = {"pid": self.pid, "alive": self.process_alive}
         return status

@@ -31,5 +31,9 @@ def probe_rig(settings, store, events):
     return ProbeRig("probe", store, events, period_s=0.01)
 
 
+def probe_as_magnetic(settings, store, events):
+    return ProbeRig("magnetic", store, events, period_s=0.01)
+
+
 def broken_rig(settings, store, events):
     raise ValueError("[hardware.magnetic] port /dev/ttyNOPE cannot be opened")

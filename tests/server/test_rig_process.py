@@ -139,3 +139,40 @@ def test_stop_ends_the_run_as_stopped_and_the_process(parts):
     while store.get_run(run_id)["outcome"] == "running" and time.monotonic() < deadline:
         time.sleep(0.02)
     assert store.get_run(run_id)["outcome"] == "stopped"
+
+
+def test_the_api_answers_503_for_a_dead_rig_process_and_health_shows_it(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from tests.server.rig_double import VIEWER, auth
+
+    settings = make_settings(tmp_path)
+
+    def factory(settings, store, events):
+        rig = RemoteRig("tests.server.remote_doubles:probe_as_magnetic", settings, store, events)
+        return {"magnetic": rig.wait_ready()}
+
+    app = create_app(settings, rig_factory=factory, frontend_dir=None)
+    with TestClient(app) as c:
+        rig = app.state.runtime.rigs["magnetic"]
+        assert c.get("/api/health", headers=auth(VIEWER)).json()["rigs"]["magnetic"]["process"][
+            "alive"
+        ]
+        os.kill(rig.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 5
+        while rig.process_alive and time.monotonic() < deadline:
+            time.sleep(0.02)
+        lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+        r = c.put(
+            "/api/magnetic/target",
+            json={"x_mm": 0, "y_mm": 0, "heading_deg": 0},
+            headers=auth(lease=lease),
+        )
+        assert r.status_code == 503 and "process" in r.json()["detail"]
+        h = c.get("/api/health", headers=auth(VIEWER))
+        assert h.status_code == 200
+        status = h.json()["rigs"]["magnetic"]
+        assert status["process"]["alive"] is False and status["faults"][0]["loop"] == "process"
+        e = c.post("/api/estop", json={"reason": "rig died"}, headers=auth(VIEWER))
+        assert e.status_code == 200 and "magnetic" in e.json()["errors"]  # reported, not a 500

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import time
 
 import numpy as np
@@ -95,6 +96,15 @@ def test_magnetic_user_path_run_is_recorded_and_completes(rigs_client):
     assert tx[0] == pytest.approx(0.0) and tx[-1] == pytest.approx(0.002)
     state = c.get("/api/magnetic/state", headers=h).json()["state"]
     assert state["found"] and state["measured"] is not None
+
+
+def test_rigs_run_in_their_own_processes_with_typed_ws_messages(rigs_client):
+    from server.api.ws_models import STATE_MESSAGES
+
+    rigs = rigs_client.app.state.runtime.rigs
+    for name, cls in (("magnetic", "MagneticRig"), ("soft", "SoftRig")):
+        assert rigs[name].pid != os.getpid() and rigs[name].process_alive
+        assert rigs[name].rig_class == cls and cls in STATE_MESSAGES  # ws messages checked
 
 
 def _measured_currents(c, n):
