@@ -148,6 +148,7 @@ async def _load(
     lat = sorted(rest["latency_s"]) or [0.0]
     return {
         "ws_messages_per_client_per_s": [n / seconds for n in received],
+        "ws_client_rigs": [rigs[i % len(rigs)] for i in range(clients)],
         "rest_ok": rest["ok"],
         "rest_errors": rest["error"],
         "rest_rps": rest["ok"] / seconds,
@@ -223,6 +224,16 @@ def _median(phases: list[dict[str, Any]]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def _versions(runtime: Any) -> dict[str, tuple[float, int]]:
+    return {name: (time.monotonic(), rig.state.version) for name, rig in runtime.rigs.items()}
+
+
+def _publish_rates(before: dict[str, tuple[float, int]], runtime: Any) -> dict[str, float]:
+    """Snapshots each rig published per second since ``before`` (a stream sends only new ones)."""
+    now = _versions(runtime)
+    return {n: (now[n][1] - v) / max(now[n][0] - t, 1e-9) for n, (t, v) in before.items()}
 
 
 def _reset(runtime: Any) -> None:
@@ -303,6 +314,7 @@ def run(args: argparse.Namespace) -> int:
     idle_phases: list[dict[str, Any]] = []
     load_phases: list[dict[str, Any]] = []
     generators: list[dict[str, Any]] = []
+    published: list[dict[str, float]] = []
     ctx = mp.get_context("spawn")
     try:
         # Alternate no-load and load phases: slow drifts of the machine (other tenants, thermal)
@@ -328,8 +340,10 @@ def run(args: argparse.Namespace) -> int:
             proc.start()
             time.sleep(args.warmup)
             _reset(runtime)
+            versions = _versions(runtime)
             time.sleep(args.seconds)
             load_phases.append(_loop_figures(runtime))
+            published.append(_publish_rates(versions, runtime))
             generators.append(q.get(timeout=args.warmup + args.seconds + 60))
             proc.join(30)
         rt_problem = next(
@@ -350,8 +364,16 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         raise CommandError(f"load process failed: {failed[0]}")
     idle, loaded = _median(idle_phases), _median(load_phases)
+    per_rig: dict[str, list[float]] = {}
+    for g in generators:
+        for rig_name, r in zip(
+            g.pop("ws_client_rigs"), g["ws_messages_per_client_per_s"], strict=True
+        ):
+            per_rig.setdefault(rig_name, []).append(r)
     rates = [r for g in generators for r in g.pop("ws_messages_per_client_per_s")]
     load = _median(generators)
+    load["ws_rate_hz_by_rig"] = {n: sum(v) / len(v) for n, v in per_rig.items()}
+    load["snapshots_published_hz"] = _median(published)
     load["ws_clients"] = args.clients
     load["ws_rate_hz_asked"] = args.rate_hz
     load["ws_rate_hz_min"] = min(rates) if rates else 0.0
@@ -433,9 +455,14 @@ def run(args: argparse.Namespace) -> int:
             if key in a:
                 parts.append(f"{label} {a[key]['p99_ms']:.2f} → {b[key]['p99_ms']:.2f} ms")
         lines.append(f"  {name:16s} " + "; ".join(parts))
+    by_rig = ", ".join(
+        f"{n} {r:.1f} Hz (its loop publishes {load['snapshots_published_hz'][n]:.1f} new "
+        "snapshots/s; a stream sends only new ones)"
+        for n, r in sorted(load["ws_rate_hz_by_rig"].items())
+    )
+    lines.append(f"load achieved: ws per client {by_rig}; min {load['ws_rate_hz_min']:.1f} Hz")
     lines.append(
-        f"load achieved: ws {load['ws_rate_hz_mean']:.1f} Hz mean / {load['ws_rate_hz_min']:.1f} "
-        f"min per client; REST {load['rest_rps']:.0f} req/s ok, {load['rest_errors']} errors, "
+        f"  REST {load['rest_rps']:.0f} req/s ok, {load['rest_errors']:.0f} errors, "
         f"latency p50 {load['rest_latency_p50_ms']:.1f} ms p99 {load['rest_latency_p99_ms']:.1f} ms"
     )
     emit(result, as_json=args.json, text="\n".join(lines))

@@ -21,7 +21,10 @@ What crosses the boundary (pipes between the two processes):
   sample rows, run ends and events are sent without waiting — a loop thread only puts them on a
   queue, so it never waits on the server.
 - **state** (child → server): the rig's live snapshots; the publisher always sends the newest, so a
-  slow server coalesces them instead of building a backlog.
+  slow server coalesces them instead of building a backlog. The rig's status rides along every
+  :data:`STATUS_PERIOD_S`, so however often clients ask for status the child does no more work
+  (request load would otherwise become work next to the loops); every command through the proxy
+  fetches it afresh, so a caller sees its own command's effect at once.
 
 Consistency: each control or fast reply carries the number of *up* messages sent before it; the
 server returns from the call only once it has applied those. A run ended by an e-stop is therefore
@@ -52,6 +55,10 @@ import numpy as np
 from server.events import EventLog
 from server.loops.thread import LatestCell
 from server.store import RunStore
+
+# The child pushes its status this often, so API status reads cost the child nothing: request
+# load must not become work next to the loops (it would contend for their interpreter).
+STATUS_PERIOD_S = 0.1
 
 
 class RigProcessError(RuntimeError):
@@ -196,13 +203,20 @@ def _serve(rig: Any, conn: Connection, uplink: _Uplink) -> None:
 
 
 def _publish_state(rig: Any, conn: Connection, stop: threading.Event) -> None:
-    version = 0
+    """Child thread: each new snapshot, and the rig's status every :data:`STATUS_PERIOD_S`."""
+    version, next_status = 0, 0.0
     while not stop.is_set():
-        version, value = rig.state.wait_newer(version, timeout=0.5)
-        if value is None or stop.is_set():
-            continue
+        new, value = rig.state.wait_newer(version, timeout=STATUS_PERIOD_S)
+        if stop.is_set():
+            return
         try:
-            conn.send(value)
+            if new > version and value is not None:
+                conn.send(("state", value))
+            version = new
+            now = time.monotonic()
+            if now >= next_status:
+                conn.send(("status", rig.status()))
+                next_status = now + STATUS_PERIOD_S
         except (OSError, EOFError):
             return
 
@@ -317,6 +331,14 @@ FAST_METHODS = frozenset(
     }
 )  # fmt: skip
 FAST_ATTRIBUTES = frozenset({"active_run", "model_name"})
+# Calls that change nothing a status shows; after any other call the status is fetched afresh.
+READ_ONLY_METHODS = frozenset(
+    {
+        "status", "require_ready", "model_names", "active_path", "latency_figures", "geometry",
+        "workspace", "plan_targets", "map_points", "plan", "build_path", "ik",
+        "default_base_model", "closed_loop_settings", "check_q", "commands_for",
+    }
+)  # fmt: skip
 # Attributes fixed when the rig is built: fetched once (the field models are megabytes).
 CONSTANT_ATTRIBUTES = frozenset({"models", "params", "limits"})
 
@@ -371,6 +393,7 @@ class RemoteRig:
         self._applied_cond = threading.Condition()
         self._broken: str | None = None
         self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
+        self._status: dict[str, Any] | None = None  # pushed by the child, refreshed by commands
         self._constants: dict[str, Any] = {}
         ctx = mp.get_context("spawn")
         control, child_control = ctx.Pipe(duplex=True)
@@ -476,10 +499,18 @@ class RemoteRig:
     def _receive_state(self) -> None:
         while True:
             try:
-                snap = self._state_conn.recv()
+                kind, value = self._state_conn.recv()
             except (OSError, EOFError):
                 return
-            self.state.set(snap)
+            if kind == "state":
+                self.state.set(value)
+            else:
+                self._status = value
+
+    def refresh_status(self) -> dict[str, Any]:
+        """Fetch the rig's status now (after a command, so the next read sees its effect)."""
+        self._status = self._request("fast", "call", ("status",))
+        return self._status
 
     # -- calls --------------------------------------------------------------------------------
     def _request(
@@ -531,7 +562,11 @@ class RemoteRig:
             return self._request(channel, "get", (name,))
 
         def method(*args: Any, **kwargs: Any) -> Any:
-            return self._request(channel, "call", (name,), args, kwargs)
+            try:
+                return self._request(channel, "call", (name,), args, kwargs)
+            finally:
+                if name not in READ_ONLY_METHODS and self._broken is None:
+                    self.refresh_status()
 
         method.__name__ = name
         return method
@@ -544,22 +579,21 @@ class RemoteRig:
     @property
     def latched(self) -> bool:
         """The rig's e-stop latch; False for a rig whose process is gone (it latches nothing)."""
-        try:
-            return bool(self._request("fast", "get", ("latched",)))
-        except RigProcessError:
-            return False
+        return bool(self.status()["estop_latched"])
 
     @property
     def safe_confirmed(self) -> bool:
         """See :attr:`Rig.safe_confirmed`; False for a rig whose process is gone."""
-        try:
-            return bool(self._request("fast", "get", ("safe_confirmed",)))
-        except RigProcessError:
-            return False
+        return bool(self.status()["estop_safe"])
 
     def status(self) -> dict[str, Any]:
+        """The rig's status as last pushed by its process (at most ``STATUS_PERIOD_S`` old, and
+        fetched afresh after every command through this proxy), plus the process itself."""
         try:
-            status = self._request("fast", "call", ("status",))
+            if self._broken is not None:
+                raise RigProcessError(f"rig {self.name}: {self._broken}")
+            status = self._status if self._status is not None else self.refresh_status()
+            status = dict(status)
         except RigProcessError as exc:
             return {
                 "rig": self.name,
@@ -577,6 +611,7 @@ class RemoteRig:
 
     def start(self) -> None:
         self._request("control", "call", ("start",))
+        self.refresh_status()
 
     def stop(self) -> None:
         """End the rig's run as "stopped", make it safe, stop it and its process."""
