@@ -1,10 +1,11 @@
 """Browser tests: a real ``softmag serve`` on ephemeral ports, driven by Debian's chromium.
 
 The server runs as a subprocess on a temporary run store and config, with a known operator token
-(``SOFTMAG_OPERATOR_TOKEN``). One browser page is shared by the whole session (the console is a
+(``SOFTMAG_OPERATOR_TOKEN``). One browser page is shared by the module's tests (the console is a
 single-page app; the tests move between its pages by their hash), so the rigs' leases stay with
-one console. Every console error and uncaught page error is collected; each test asserts that it
-caused none. Screenshots go to ``artifacts/screenshots/``.
+one console; server and browser stop when the module ends, so their twins and rendering do not
+load the rest of the suite. Every console error and uncaught page error is collected; each test
+asserts that it caused none. Screenshots go to ``artifacts/screenshots/``.
 
 Without ``/usr/bin/chromium`` the tests are skipped, except under ``CI=true`` where they fail.
 
@@ -82,7 +83,7 @@ class Server:
             return ""
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def server(tmp_path_factory) -> Server:
     _need_chromium()
     if os.environ.get("SOFTMAG_BROWSER_URL"):
@@ -165,7 +166,7 @@ class Console:
         self.page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=True)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser(server):
     from playwright.sync_api import sync_playwright
 
@@ -175,7 +176,7 @@ def browser(server):
         b.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def session_console(browser, server) -> Console:
     context = browser.new_context(viewport={"width": 1440, "height": 960})
     context.set_default_timeout(20_000)
