@@ -124,7 +124,7 @@ class TwinSpec:
     safe: str
     frames: FrameSpec | None = None
     tick: str | None = None
-    tick_s: float = 0.002
+    tick_s: float = 0.005
     nice: int | None = None
     rt_priority: int | None = None
     switch_interval_s: float = 0.0005
