@@ -5,6 +5,7 @@ job progress. Streaming tests run a real uvicorn on an ephemeral port."""
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import os
 import socket
@@ -148,7 +149,10 @@ def test_a_client_that_never_reads_stalls_neither_others_nor_the_loop(tmp_path):
                 got.append(json.loads(payload)["seq"])
         stuck.close()
         assert got and got[-1] > published_before  # it caught up with the live state
-        assert len(got) < 0.5 * (rig.state.version - got[0]), (len(got), got[0], got[-1])
+        # Skipped ahead instead of replaying: after what its socket had buffered, the next
+        # message is the newest snapshot, hundreds of versions later (a backlog would be
+        # consecutive).
+        assert max(b - a for a, b in itertools.pairwise(got)) > 100, got[:30]
 
 
 def test_many_clients_get_the_default_rate(live):
