@@ -394,6 +394,7 @@ class RemoteRig:
         self._broken: str | None = None
         self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
         self._status: dict[str, Any] | None = None  # pushed by the child, refreshed by commands
+        self._open_runs: set[int] = set()  # started in the child, not yet ended
         self._constants: dict[str, Any] = {}
         ctx = mp.get_context("spawn")
         control, child_control = ctx.Pipe(duplex=True)
@@ -461,6 +462,7 @@ class RemoteRig:
                     self._proc.join(1.0)
                     self._broken = f"process exited (exit code {self._proc.exitcode})"
                     self._events.emit("error", self.name, f"rig process {self.pid}: {self._broken}")
+                    self._end_orphaned_runs()
                 with self._applied_cond:
                     self._applied_cond.notify_all()
                 return
@@ -483,18 +485,34 @@ class RemoteRig:
             _, level, source, message, data = msg
             self._events.emit(level, source, message, **data)
         elif kind == "finish_run":
+            self._open_runs.discard(msg[1])
             self._store.finish_run(msg[1], msg[2], msg[3])
         elif kind == "request":
             _, req, what, kwargs = msg
             try:
                 if what != "start_run":
                     raise ValueError(f"unknown request {what!r}")
-                reply: tuple[Any, ...] = (req, True, self._store.start_run(**kwargs))
+                run_id = self._store.start_run(**kwargs)
+                self._open_runs.add(run_id)
+                reply: tuple[Any, ...] = (req, True, run_id)
             except Exception as exc:
                 reply = (req, False, _portable(exc))
             self._down.send(reply)
         else:
             raise ValueError(f"unknown message {kind!r}")
+
+    def _end_orphaned_runs(self) -> None:
+        """A run its dead process can no longer end: stored as "fault" with the reason (its
+        samples up to the last one the process sent are kept)."""
+        for run_id in sorted(self._open_runs):
+            try:
+                self._store.finish_run(run_id, "fault", {"fault": f"rig {self._broken}"})
+            except ValueError:
+                pass  # already ended
+            self._events.emit(
+                "error", self.name, f"run {run_id} ended: fault (rig {self._broken})", run_id=run_id
+            )
+        self._open_runs.clear()
 
     def _receive_state(self) -> None:
         while True:

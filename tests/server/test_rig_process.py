@@ -99,6 +99,8 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
     settings, store, events = parts
     rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
     rig.start()
+    run_id = rig.begin_run()
+    assert rig.loops["probe.main"].wait_cycles(5)
     os.kill(rig.pid, signal.SIGKILL)
     deadline = time.monotonic() + 5
     while rig.process_alive and time.monotonic() < deadline:
@@ -116,6 +118,13 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
     while not died_logged() and time.monotonic() < deadline:
         time.sleep(0.02)  # the uplink thread reads the end of the pipe
     assert died_logged()
+    # the run it was recording is stored as a fault with the reason, its samples kept
+    deadline = time.monotonic() + 5
+    while store.get_run(run_id)["outcome"] == "running" and time.monotonic() < deadline:
+        time.sleep(0.02)
+    run = store.get_run(run_id)
+    assert run["outcome"] == "fault" and "process exited" in run["summary"]["fault"]
+    assert run["n_samples"] >= 1
     rig.stop()  # nothing left to stop: returns
 
 
