@@ -57,6 +57,11 @@ def run(args: argparse.Namespace) -> int:
     server = uvicorn.Server(config)
     try:
         server.run()
+    except KeyboardInterrupt:
+        # Ctrl-C: uvicorn has shut down gracefully (rigs safe and stopped, runs stored) and
+        # re-raises the signal; that is the normal way to stop the station, not an error.
+        print("softmag: stopped", file=sys.stderr)
+        return 0
     except Exception as exc:  # a rig that cannot be built (e.g. hw ports) stops the start
         raise CommandError(f"cannot start: {exc}") from exc
     if not server.started:
