@@ -60,6 +60,20 @@ def test_every_page_loads(console):
         console.shot(name)
 
 
+def test_overview_shows_each_rigs_process_and_loop_scheduling(console, server):
+    page = console.page
+    console.goto("overview")
+    health = server.api("GET", "/health")
+    for rig, status in health["rigs"].items():
+        panel = page.locator(f"#ov-{rig}")
+        # the rig and its twin run in processes of their own (server/rigs/rig_process.py)
+        expect(panel).to_contain_text(f"pid {status['process']['pid']}")
+        expect(panel).to_contain_text(f"twin pid {status['twin']['pid']}")
+        for loop in status["loops"].values():
+            sched = f"FIFO {loop['rt_priority']}" if loop["rt_priority"] else f"nice {loop['nice']}"
+            expect(panel.locator("tr", has_text=loop["name"])).to_contain_text(sched)
+
+
 def test_drawn_path_runs_with_the_fea_model(console, server):
     page = console.page
     console.goto("magnetic")

@@ -9,19 +9,33 @@ function loopTable(loops) {
     h("tr", {},
       h("td", {}, l.name),
       h("td", { class: `n ${l.rate_hz < 0.9 / l.nominal_period_s ? "warn-text" : ""}`,
-        title: "below 90 % of the nominal rate is shown in amber" }, fmt(l.rate_hz, 1)),
-      h("td", { class: "n" }, fmt(1 / l.nominal_period_s, 0)),
+        title: "below 90 % of the nominal rate is shown in amber" },
+        `${fmt(l.rate_hz, 1)} / ${fmt(1 / l.nominal_period_s, 0)}`),
       h("td", { class: "n" }, `${fmt(l.jitter_p50_s * 1e3, 2)} / ${fmt(l.jitter_p99_s * 1e3, 2)}`),
       h("td", { class: "n" }, String(l.overruns)),
+      h("td", { class: l.rt_priority ? "" : "warn-text",
+        title: l.rt_error || l.nice_error || "real-time: a waking loop takes a core at once" },
+        l.rt_priority ? `FIFO ${l.rt_priority}` : `nice ${l.nice ?? 0}`),
       h("td", { class: l.state === "fault" ? "bad-text" : l.state === "held" ? "warn-text" : "ok-text" },
         l.state, l.fault ? ` — ${l.fault}` : ""),
     ));
   return h("div", { style: "overflow-x:auto" }, h("table", {},
     h("thead", {}, h("tr", {},
-      h("th", {}, "loop"), h("th", { class: "n" }, "rate (Hz)"), h("th", { class: "n" }, "nominal (Hz)"),
+      h("th", {}, "loop"), h("th", { class: "n" }, "rate / nominal (Hz)"),
       h("th", { class: "n" }, "jitter p50 / p99 (ms)"),
-      h("th", { class: "n" }, "overruns"), h("th", {}, "state"))),
+      h("th", { class: "n" }, "overruns"),
+      h("th", { title: "scheduling: SCHED_FIFO priority, or the niceness when real-time was refused" }, "sched"),
+      h("th", {}, "state"))),
     h("tbody", {}, rows)));
+}
+
+// The rig's own process and its twin's (server/rigs/rig_process.py, server/sim/twin_process.py).
+function processText(st) {
+  if (!st.process) return "in the server process";
+  const rig = `pid ${st.process.pid}${st.process.alive ? "" : " (exited)"}`;
+  if (!st.twin) return rig;
+  const twin = `twin pid ${st.twin.pid}${st.twin.alive ? "" : " (exited)"}`;
+  return `${rig} · ${twin}`;
 }
 
 function rigPanel(name, title, st, lease) {
@@ -40,6 +54,8 @@ function rigPanel(name, title, st, lease) {
       h("dt", {}, "active run"), h("dd", {}, st.active_run
         ? `#${st.active_run.id} ${st.active_run.kind} · ${st.active_run.model || "—"} · ${st.active_run.path || "—"}` : "none"),
       h("dt", {}, "lease"), h("dd", {}, lease ? `${lease.holder}${lease.connected ? " (connected)" : ""}` : "free"),
+      h("dt", {}, "process"), h("dd", { class: st.process && !st.process.alive ? "bad-text" : "" },
+        processText(st)),
     ),
     h("h3", { style: "margin-top:10px" }, "Loops"),
     loopTable(st.loops),
