@@ -13,6 +13,8 @@ Channels between the two processes:
   ``("error", kind, message)``. ``target`` names an attribute of the child's devices object
   (``"drivers"``, ``"pneumatics"``, ...). Calls are serialised by a lock on the client side and
   time out (:class:`TwinError`), so a dead or hung twin shows as a device fault, never a hang.
+  Targets named in ``TwinSpec.lanes`` get a pipe and a child thread of their own, as separate
+  devices on separate cables would.
   A ``ValueError`` raised in the child (a rejected command) is raised again as ``ValueError``.
 - **frames** (optional, for a rig with a camera that streams images): the child exposes each
   frame, renders it during the camera's readout latency, writes it into a ring of shared-memory
@@ -97,6 +99,10 @@ class TwinSpec:
         when the child is told to stop or loses its parent).
     frames : FrameSpec or None
         Stream ``devices.camera`` frames through shared memory.
+    lanes : tuple of str
+        Targets whose calls get a pipe and a child thread of their own, so they never queue
+        behind another device's slow call (a pressure reading behind a camera pose that solves
+        the rod) — as separate devices on separate cables would not.
     tick : str or None
         ``"module:function"``; ``function(devices) -> None`` called every ``tick_s`` on a child
         thread to keep a lazily integrated twin up to date, so calls find little left to
@@ -123,6 +129,7 @@ class TwinSpec:
     describe: str
     safe: str
     frames: FrameSpec | None = None
+    lanes: tuple[str, ...] = ()
     tick: str | None = None
     tick_s: float = 0.005
     nice: int | None = None
@@ -176,7 +183,37 @@ def _tick(devices: Any, tick: Callable[[Any], None], period_s: float, stop) -> N
             pass  # the same call from a command will raise and report it
 
 
-def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_name: str | None):
+def _serve_calls(devices: Any, conn: Connection) -> None:
+    """Answer ``(target, method, args)`` calls on ``conn`` until it closes or sends None."""
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if msg is None:
+            return
+        target, method, args = msg
+        try:
+            obj = devices if target == "" else getattr(devices, target)
+            result = getattr(obj, method)(*args)
+            reply: tuple[Any, ...] = ("ok", result)
+        except ValueError as exc:
+            reply = ("error", "ValueError", str(exc))
+        except Exception as exc:
+            reply = ("error", type(exc).__name__, f"{exc}\n{traceback.format_exc()}")
+        try:
+            conn.send(reply)
+        except (EOFError, OSError):
+            return
+
+
+def _child_main(
+    spec: TwinSpec,
+    cmd: Connection,
+    lanes: dict[str, Connection],
+    frames: Connection | None,
+    shm_name: str | None,
+):
     # Ctrl-C in a terminal reaches the whole process group: the parent decides when we stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(spec.switch_interval_s)
@@ -216,23 +253,10 @@ def _child_main(spec: TwinSpec, cmd: Connection, frames: Connection | None, shm_
             name="twin-tick", daemon=True,
         ).start()  # fmt: skip
     safe = _resolve(spec.safe)
+    for conn in lanes.values():
+        threading.Thread(target=_serve_calls, args=(devices, conn), daemon=True).start()
     try:
-        while True:
-            try:
-                msg = cmd.recv()
-            except (EOFError, OSError):
-                break  # the parent is gone
-            if msg is None:
-                break
-            target, method, args = msg
-            try:
-                obj = devices if target == "" else getattr(devices, target)
-                result = getattr(obj, method)(*args)
-                cmd.send(("ok", result))
-            except ValueError as exc:
-                cmd.send(("error", "ValueError", str(exc)))
-            except Exception as exc:
-                cmd.send(("error", type(exc).__name__, f"{exc}\n{traceback.format_exc()}"))
+        _serve_calls(devices, cmd)  # until the parent closes the pipe or dies
     finally:
         stop.set()
         try:
@@ -268,6 +292,7 @@ class TwinProcess:
         self._lock = threading.Lock()
         self._proc: Any = None
         self._cmd: Connection | None = None
+        self._lanes: dict[str, tuple[Connection, threading.Lock]] = {}
         self._frames: Connection | None = None
         self._shm: Any = None
         self._broken: str | None = None
@@ -276,6 +301,7 @@ class TwinProcess:
     def start(self) -> TwinProcess:
         ctx = mp.get_context("spawn")
         parent_cmd, child_cmd = ctx.Pipe(duplex=True)
+        lane_pipes = {target: ctx.Pipe(duplex=True) for target in self.spec.lanes}
         parent_frames = child_frames = None
         shm_name = None
         if self.spec.frames is not None:
@@ -287,12 +313,21 @@ class TwinProcess:
             parent_frames, child_frames = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(
             target=_child_main,
-            args=(self.spec, child_cmd, child_frames, shm_name),
+            args=(
+                self.spec,
+                child_cmd,
+                {t: child for t, (_parent, child) in lane_pipes.items()},
+                child_frames,
+                shm_name,
+            ),
             name=self.spec.name,
             daemon=True,
         )
         self._proc.start()
         child_cmd.close()
+        for _parent, child in lane_pipes.values():
+            child.close()
+        self._lanes = {t: (parent, threading.Lock()) for t, (parent, _child) in lane_pipes.items()}
         if child_frames is not None:
             child_frames.close()
         self._cmd, self._frames = parent_cmd, parent_frames
@@ -331,6 +366,8 @@ class TwinProcess:
             except (OSError, BrokenPipeError):
                 pass
             cmd.close()
+        for conn, _lock in self._lanes.values():
+            conn.close()
         if self._proc is not None:
             self._proc.join(timeout)
             if self._proc.is_alive():
@@ -352,15 +389,17 @@ class TwinProcess:
     # -- calls --------------------------------------------------------------------------------
     def call(self, target: str, method: str, *args: Any) -> Any:
         """``devices.<target>.<method>(*args)`` in the child; its result (pickled back)."""
-        with self._lock:
-            if self._cmd is None or self._broken is not None:
+        lane = self._lanes.get(target)
+        conn, lock = lane if lane is not None else (self._cmd, self._lock)
+        with lock:
+            if self._cmd is None or conn is None or self._broken is not None:
                 raise TwinError(f"{self.spec.name} is not running ({self._broken})")
             try:
-                self._cmd.send((target, method, args))
-                if not self._cmd.poll(self.call_timeout_s):
+                conn.send((target, method, args))
+                if not conn.poll(self.call_timeout_s):
                     self._broken = f"no answer to {target}.{method} in {self.call_timeout_s:g} s"
                     raise TwinError(f"{self.spec.name}: {self._broken}")
-                reply = self._cmd.recv()
+                reply = conn.recv()
             except (EOFError, OSError) as exc:
                 self._broken = f"connection lost ({type(exc).__name__})"
                 raise TwinError(f"{self.spec.name}: {self._broken}") from exc

@@ -37,3 +37,34 @@ def probe_as_magnetic(settings, store, events):
 
 def broken_rig(settings, store, events):
     raise ValueError("[hardware.magnetic] port /dev/ttyNOPE cannot be opened")
+
+
+class _Slow:
+    def wait(self, seconds: float) -> float:
+        time.sleep(seconds)
+        return seconds
+
+
+class _Fast:
+    def ping(self) -> str:
+        return "pong"
+
+
+class LaneDevices:
+    """Two 'devices' for the twin-process lane test: one slow, one instant."""
+
+    def __init__(self) -> None:
+        self.slow = _Slow()
+        self.fast = _Fast()
+
+
+def lane_devices(config, seed, clock):
+    return LaneDevices()
+
+
+def describe_nothing(devices):
+    return {}
+
+
+def no_safe_state(devices):
+    return None

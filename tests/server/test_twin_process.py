@@ -123,3 +123,32 @@ def test_soft_twin_pumps_vents_and_sees_its_tip(config):
         assert c1.shape == (4,) and c2.shape == (4,)
     finally:
         devices.close()
+
+
+@pytest.mark.parametrize("own_lane", [True, False])
+def test_a_device_on_its_own_lane_does_not_wait_for_another(own_lane):
+    import threading
+
+    from server.sim.twin_process import TwinProcess, TwinSpec
+
+    twin = TwinProcess(
+        TwinSpec(
+            builder="tests.server.remote_doubles:lane_devices",
+            config={},
+            seed=0,
+            describe="tests.server.remote_doubles:describe_nothing",
+            safe="tests.server.remote_doubles:no_safe_state",
+            lanes=("fast",) if own_lane else (),
+        ),
+        call_timeout_s=10.0,
+    ).start()
+    try:
+        slow = threading.Thread(target=twin.call, args=("slow", "wait", 2.0))
+        slow.start()
+        time.sleep(0.3)  # the slow call now occupies its pipe and child thread
+        assert twin.call("fast", "ping") == "pong"
+        # its own lane answers while the slow call runs; on the shared pipe it waits its turn
+        assert slow.is_alive() == own_lane
+        slow.join()
+    finally:
+        twin.close()

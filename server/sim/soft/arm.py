@@ -480,21 +480,35 @@ class SimSoftArm:
                 self._t += dt
                 self._sensor.observe(self._t, self._pressure)
 
+    def _solve(self, q_rest: np.ndarray, last: RodSolution | None) -> RodSolution:
+        # Warm start from the last shape: the arm changes little between camera frames.
+        warm = None if last is None else last.curvature
+        sol = solve_rod(self.params.rod, q_rest, warm)
+        if not sol.converged.all():
+            sol = solve_rod(self.params.rod, q_rest)
+        return sol
+
     def _solve_current(self) -> RodSolution:
         key = self._q_rest.tobytes()
         if self._rod_cache is None or self._rod_cache[0] != key:
-            # Warm start from the last shape: the arm changes little between camera frames.
-            warm = None if self._rod_cache is None else self._rod_cache[1].curvature
-            sol = solve_rod(self.params.rod, self._q_rest, warm)
-            if not sol.converged.all():
-                sol = solve_rod(self.params.rod, self._q_rest)
-            self._rod_cache = (key, sol)
+            last = None if self._rod_cache is None else self._rod_cache[1]
+            self._rod_cache = (key, self._solve(self._q_rest, last))
         return self._rod_cache[1]
 
     def _true_tip_synced(self) -> np.ndarray:
+        # The rest shape is taken under the lock; the rod is solved outside it, so the
+        # pneumatics (another device: the pressure loop) are not held up for the solve.
         with self.lock:
             self.advance()
-            return self._solve_current().tip[0]
+            q_rest = self._q_rest.copy()
+            cached = self._rod_cache
+        key = q_rest.tobytes()
+        if cached is not None and cached[0] == key:
+            return cached[1].tip[0]
+        sol = self._solve(q_rest, None if cached is None else cached[1])
+        with self.lock:
+            self._rod_cache = (key, sol)
+        return sol.tip[0]
 
     def tip_transform(self) -> np.ndarray:
         """True T_base_tip now, shape (4, 4), m."""

@@ -92,8 +92,14 @@ class SimPoseCamera:
                 return None
             t = self._now()
             frame = int(np.floor(t * self.params.rate_hz + 1e-9))
+            if frame == self._frame and self._last is not None:
+                return self._last
+        # The true tip takes the twin's lock only to read its state: the rod is solved without
+        # it, so other devices of the twin are not held up for a frame.
+        tip = self._true_tip()
+        with self._lock:
             if frame != self._frame or self._last is None:
-                pose = measured_pose(self._true_tip()[None], self.params, self._rng)[0]
+                pose = measured_pose(tip[None], self.params, self._rng)[0]
                 self._frame = frame
                 self._last = PoseReading(
                     position=pose[:3].copy(),

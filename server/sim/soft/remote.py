@@ -2,7 +2,8 @@
 
 ``remote_soft_devices`` starts the twin of :func:`server.sim.soft.arm.sim_soft_devices` in a child
 process (:mod:`server.sim.twin_process`) and returns :class:`SoftDevices` whose motors,
-pneumatics, pose camera and backbone forward to it, one call on the command pipe each. A child
+pneumatics, pose camera and backbone forward to it, one call each; the pneumatics have a pipe of
+their own, so the 100 Hz pressure loop never queues behind the arm loop's camera. A child
 thread keeps the twin integrated (``tick``), so a pressure reading does not wait for the
 integration of the last 10 ms.
 """
@@ -110,6 +111,8 @@ def remote_soft_devices(
             describe="server.sim.soft.remote:describe",
             safe="server.sim.soft.remote:make_safe",
             tick="server.sim.soft.remote:tick",
+            # The pressure loop's bridge must not wait for a camera pose (a rod solve).
+            lanes=("pneumatics",),
             nice=nice,
             rt_priority=rt_priority,
             name="softmag-soft-twin",
