@@ -189,19 +189,11 @@ def start_run(
     if body.model == "closed_loop":
         base = body.base_model or rig.default_base_model()
         run_id, first, passes = rig.start_closed_loop_run(name, targets, base, source)
-        return {
-            "run_id": run_id,
-            "rig": "soft",
-            "kind": "trajectory",
-            "model": body.model,
-            "path": name,
-            "n_points": len(targets),
-            "duration_s": passes * first.duration_s,
-        }
-    plan = rig.plan(name, targets, body.model)
-    run_id = rig.start_trajectory_run(
-        plan, body.model, {"source": "shape" if body.shape else "points"}
-    )
+        duration_s = passes * first.duration_s
+    else:
+        plan = rig.plan(name, targets, body.model)
+        run_id = rig.start_trajectory_run(plan, body.model, source)
+        duration_s = plan.duration_s
     return {
         "run_id": run_id,
         "rig": "soft",
@@ -209,7 +201,7 @@ def start_run(
         "model": body.model,
         "path": name,
         "n_points": len(targets),
-        "duration_s": plan.duration_s,
+        "duration_s": duration_s,
     }
 
 

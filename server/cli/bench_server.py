@@ -351,9 +351,9 @@ def run(args: argparse.Namespace) -> int:
             None,
         ) or next(
             (
-                (r.status().get("twin") or {}).get("rt_error")
-                for r in runtime.rigs.values()
-                if (r.status().get("twin") or {}).get("rt_error")
+                twin["rt_error"]
+                for twin in ((r.status().get("twin") or {}) for r in runtime.rigs.values())
+                if twin.get("rt_error")
             ),
             None,
         )

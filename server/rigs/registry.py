@@ -9,6 +9,7 @@ start with that reason — it never falls back to the simulation silently. Both 
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 from server.clock import WallClock
@@ -22,66 +23,56 @@ class RigConfigError(RuntimeError):
     """A rig that the configuration asks for cannot be built, with the reason."""
 
 
-def _start_twin(builder: Any, settings: Settings, clock: WallClock) -> Any:
-    from server.sim.twin_process import TwinError
+# Per rig: the in-process twin, the twin in its own process, and the hardware builder.
+_DEVICE_BUILDERS = {
+    "magnetic": (
+        "server.sim.magnetic.plant:sim_magnetic_devices",
+        "server.sim.magnetic.remote:remote_magnetic_devices",
+        "server.hw.devices:hw_magnetic_devices",
+    ),
+    "soft": (
+        "server.sim.soft.arm:sim_soft_devices",
+        "server.sim.soft.remote:remote_soft_devices",
+        "server.hw.devices:hw_soft_devices",
+    ),
+}
 
-    try:
-        return builder(
-            settings.config,
-            settings.rigs.seed,
-            clock,
-            nice=settings.rigs.twin_nice,
-            rt_priority=settings.rigs.twin_rt_priority or None,
-        )
-    except TwinError as exc:
-        raise RigConfigError(f"the simulated twin did not start: {exc}") from exc
+
+def _resolve(path: str) -> Any:
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
-def _magnetic_devices(settings: Settings, clock: WallClock) -> Any:
-    cfg, mode = settings.config, settings.rigs.magnetic
+def _devices(rig: str, settings: Settings, clock: WallClock) -> Any:
+    """The devices of ``rig`` in its configured mode ("sim" or "hw"); RigConfigError if they
+    cannot be had, with the reason (never a silent fall-back to the simulation)."""
+    cfg, mode = settings.config, getattr(settings.rigs, rig)
+    inline, remote, hardware = _DEVICE_BUILDERS[rig]
     if mode == "sim":
-        if settings.rigs.twin_process:
-            from server.sim.magnetic.remote import remote_magnetic_devices
+        if not settings.rigs.twin_process:
+            return _resolve(inline)(cfg, settings.rigs.seed, clock)
+        from server.sim.twin_process import TwinError
 
-            return _start_twin(remote_magnetic_devices, settings, clock)
-        from server.sim.magnetic.plant import sim_magnetic_devices
-
-        return sim_magnetic_devices(cfg, settings.rigs.seed, clock)
+        try:
+            return _resolve(remote)(
+                cfg,
+                settings.rigs.seed,
+                clock,
+                nice=settings.rigs.twin_nice,
+                rt_priority=settings.rigs.twin_rt_priority or None,
+            )
+        except TwinError as exc:
+            raise RigConfigError(f"the simulated twin did not start: {exc}") from exc
     try:
-        from server.hw.devices import hw_magnetic_devices
+        build = _resolve(hardware)
     except ImportError as exc:
-        raise RigConfigError(
-            f"magnetic rig mode 'hw': no hardware drivers available ({exc})"
-        ) from exc
+        raise RigConfigError(f"{rig} rig mode 'hw': no hardware drivers available ({exc})") from exc
     try:
-        return hw_magnetic_devices(cfg["hardware"]["magnetic"], clock)
+        return build(cfg["hardware"][rig], clock)
     except (OSError, KeyError, ValueError) as exc:
         raise RigConfigError(
-            f"magnetic rig mode 'hw': cannot open the hardware ({exc}); check "
-            "[hardware.magnetic] or run the twin with [server.rigs] magnetic = 'sim'"
-        ) from exc
-
-
-def _soft_devices(settings: Settings, clock: WallClock) -> Any:
-    cfg, mode = settings.config, settings.rigs.soft
-    if mode == "sim":
-        if settings.rigs.twin_process:
-            from server.sim.soft.remote import remote_soft_devices
-
-            return _start_twin(remote_soft_devices, settings, clock)
-        from server.sim.soft.arm import sim_soft_devices
-
-        return sim_soft_devices(cfg, settings.rigs.seed, clock)
-    try:
-        from server.hw.devices import hw_soft_devices
-    except ImportError as exc:
-        raise RigConfigError(f"soft rig mode 'hw': no hardware drivers available ({exc})") from exc
-    try:
-        return hw_soft_devices(cfg["hardware"]["soft"], clock)
-    except (OSError, KeyError, ValueError) as exc:
-        raise RigConfigError(
-            f"soft rig mode 'hw': cannot open the hardware ({exc}); check [hardware.soft] "
-            "or run the twin with [server.rigs] soft = 'sim'"
+            f"{rig} rig mode 'hw': cannot open the hardware ({exc}); check [hardware.{rig}] "
+            f"or run the twin with [server.rigs] {rig} = 'sim'"
         ) from exc
 
 
@@ -89,7 +80,7 @@ def build_magnetic(settings: Settings, store: RunStore, events: EventLog) -> Rig
     from server.rigs.magnetic_rig import MagneticRig
 
     r = settings.rigs
-    devices = _magnetic_devices(settings, WallClock())
+    devices = _devices("magnetic", settings, WallClock())
     rate = (
         float(settings.config["magnetic_sim"]["camera"]["fps"])
         if devices.mode == "sim"
@@ -112,7 +103,7 @@ def build_soft(settings: Settings, store: RunStore, events: EventLog) -> Rig:
     from server.rigs.soft_rig import SoftRig
 
     r = settings.rigs
-    devices = _soft_devices(settings, WallClock())
+    devices = _devices("soft", settings, WallClock())
     rate = (
         float(settings.config["soft_sim"]["camera"]["rate_hz"])
         if devices.mode == "sim"

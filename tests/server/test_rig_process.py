@@ -19,6 +19,13 @@ from server.store import RunStore
 from tests.server.rig_double import make_settings
 
 
+def _wait(predicate, timeout_s=5.0):
+    """Poll until ``predicate()`` holds (the asserts after it say what must be true)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
 @pytest.fixture
 def parts(tmp_path):
     settings = make_settings(tmp_path)
@@ -72,9 +79,8 @@ def test_events_and_run_ends_are_applied_when_the_call_returns(parts, probe):
     # The run's end reached the server's store before estop returned: no more rows are taken.
     with pytest.raises(ValueError, match="not running"):
         store.append(run_id, np.zeros(5))
-    deadline = time.monotonic() + 5
-    while store.get_run(run_id)["outcome"] != "estop" and time.monotonic() < deadline:
-        time.sleep(0.02)  # committed by the store's writer within its flush interval
+    # committed by the store's writer within its flush interval
+    _wait(lambda: store.get_run(run_id)["outcome"] == "estop")
     run = store.get_run(run_id)
     assert run["outcome"] == "estop" and run["n_samples"] >= 10
     columns, samples = store.samples(run_id)
@@ -102,9 +108,7 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
     run_id = rig.begin_run()
     assert rig.loops["probe.main"].wait_cycles(5)
     os.kill(rig.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 5
-    while rig.process_alive and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _wait(lambda: not rig.process_alive)
     with pytest.raises(RigProcessError):
         rig.require_ready()
     status = rig.status()
@@ -114,14 +118,10 @@ def test_a_dead_rig_process_is_reported_not_hung_on(parts):
         logged, _ = events.since(0)
         return any("rig process" in e["message"] and e["level"] == "error" for e in logged)
 
-    deadline = time.monotonic() + 5
-    while not died_logged() and time.monotonic() < deadline:
-        time.sleep(0.02)  # the uplink thread reads the end of the pipe
+    _wait(died_logged)  # the uplink thread reads the end of the pipe
     assert died_logged()
     # the run it was recording is stored as a fault with the reason, its samples kept
-    deadline = time.monotonic() + 5
-    while store.get_run(run_id)["outcome"] == "running" and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _wait(lambda: store.get_run(run_id)["outcome"] != "running")
     run = store.get_run(run_id)
     assert run["outcome"] == "fault" and "process exited" in run["summary"]["fault"]
     assert run["n_samples"] >= 1
@@ -144,9 +144,7 @@ def test_stop_ends_the_run_as_stopped_and_the_process(parts):
     assert rig.loops["probe.main"].wait_cycles(3)
     rig.stop()
     assert not rig.process_alive
-    deadline = time.monotonic() + 5
-    while store.get_run(run_id)["outcome"] == "running" and time.monotonic() < deadline:
-        time.sleep(0.02)
+    _wait(lambda: store.get_run(run_id)["outcome"] != "running")
     assert store.get_run(run_id)["outcome"] == "stopped"
 
 
@@ -169,9 +167,7 @@ def test_the_api_answers_503_for_a_dead_rig_process_and_health_shows_it(tmp_path
             "alive"
         ]
         os.kill(rig.pid, signal.SIGKILL)
-        deadline = time.monotonic() + 5
-        while rig.process_alive and time.monotonic() < deadline:
-            time.sleep(0.02)
+        _wait(lambda: not rig.process_alive)
         lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
         r = c.put(
             "/api/magnetic/target",
