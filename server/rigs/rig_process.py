@@ -392,6 +392,7 @@ class RemoteRig:
         self._applied = 0  # up messages applied
         self._applied_cond = threading.Condition()
         self._broken: str | None = None
+        self._stopping = False  # set by terminate(): the pipes' end is then not a death
         self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
         self._status: dict[str, Any] | None = None  # pushed by the child, refreshed by commands
         self._open_runs: set[int] = set()  # started in the child, not yet ended
@@ -458,7 +459,9 @@ class RemoteRig:
             try:
                 msg = self._up.recv()
             except (OSError, EOFError):
-                if self._broken is None:  # not asked to stop: the process died
+                if not self._stopping:  # not asked to stop: the process died
+                    # A call may have seen the dead pipe first and set a vaguer reason; this
+                    # thread is the one place a death is reported and its runs are ended.
                     self._proc.join(1.0)
                     self._broken = f"process exited (exit code {self._proc.exitcode})"
                     self._events.emit("error", self.name, f"rig process {self.pid}: {self._broken}")
@@ -549,6 +552,7 @@ class RemoteRig:
                 conn.send((op, path, args, kwargs or {}))
                 if not conn.poll(self.call_timeout_s):
                     self._broken = f"no answer to {'.'.join(path)} in {self.call_timeout_s:g} s"
+                    self._events.emit("error", self.name, f"rig process {self.pid}: {self._broken}")
                     raise RigProcessError(f"rig {self.name}: {self._broken}")
                 status, value, seq = conn.recv()
             except (OSError, EOFError) as exc:
@@ -641,6 +645,7 @@ class RemoteRig:
 
     def terminate(self, timeout: float = 10.0) -> None:
         """Close the pipes (the child stops its rig and exits); kill it if it does not."""
+        self._stopping = True
         for conn in self._conns.values():
             try:
                 conn.close()
