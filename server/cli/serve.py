@@ -1,4 +1,5 @@
-"""``softmag serve``: the console — both rigs' loops, REST, websockets, viser — in one process."""
+"""``softmag serve``: the console — REST, websockets and viser in the server process, each rig's
+loops in a process of its own that the server starts and stops."""
 
 from __future__ import annotations
 
@@ -66,4 +67,6 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"cannot start: {exc}") from exc
     if not server.started:
         raise CommandError("the server did not start (see the messages above)")
+    # uvicorn re-raises Ctrl-C only when no connection was open; either way it stopped cleanly.
+    print("softmag: stopped", file=sys.stderr)
     return 0
