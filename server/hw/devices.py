@@ -29,8 +29,14 @@ def hw_magnetic_devices(section: dict[str, Any], clock: Clock) -> MagneticDevice
     """The magnetic rig's drivers and camera from ``config['hardware']['magnetic']``."""
     port = _open(section["port"], section["baudrate"], section["timeout_s"])
     lock = threading.Lock()
-    boards = [RoboClaw(port, int(a), lock=lock) for a in section["board_addresses"]]
-    drivers = RoboClawCoilDrivers(boards, [tuple(c) for c in section["channels"]])
+    try:
+        boards = [RoboClaw(port, int(a), lock=lock) for a in section["board_addresses"]]
+        drivers = RoboClawCoilDrivers(boards, [tuple(c) for c in section["channels"]])
+        drivers.stop()  # whatever a previous host left on the boards
+        drivers.arm_watchdog(float(section["board_watchdog_s"]))
+    except BaseException:
+        port.close()
+        raise
     camera = OpenCVCamera(section["camera_source"], clock, section["camera_latency_s"])
     return MagneticDevices(drivers=drivers, camera=camera, clock=clock, mode="hw")
 

@@ -7,10 +7,16 @@ Packet format (RoboClaw user manual, "Packet Serial"): ``address, command, data�
 CRC-16/XMODEM (poly 0x1021, init 0) over every byte before it, sent big-endian. A write is answered
 by one ``0xFF`` byte; a read answers its data followed by the CRC of (address, command, data).
 Multi-byte values are big-endian.
+
+The boards' serial timeout (command 14) is their own watchdog: with no valid packet for that long
+they stop both motors. The host arms it when it opens the boards, so a host that dies — the rig
+process killed, the PC frozen, the cable pulled — cannot leave a coil energised. The control loop
+writes the duties every frame (20 Hz), far inside the timeout.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
 
@@ -18,6 +24,8 @@ import numpy as np
 import serial
 
 ACK = 0xFF
+CMD_SET_SERIAL_TIMEOUT = 14
+CMD_READ_SERIAL_TIMEOUT = 15
 CMD_M1_DUTY = 32
 CMD_M2_DUTY = 33
 CMD_MIXED_DUTY = 34
@@ -25,6 +33,7 @@ CMD_READ_MAIN_BATTERY = 24
 CMD_READ_CURRENTS = 49
 CMD_READ_TEMPERATURE = 82
 DUTY_MAX = 32767
+SERIAL_TIMEOUT_STEP_S = 0.1  # the timeout is one byte of tenths of a second: 0.1–25.5 s
 
 
 class RoboClawError(IOError):
@@ -109,6 +118,18 @@ class RoboClaw:
         """Both channels in one packet (command 34), so they change in the same instant."""
         self._write(CMD_MIXED_DUTY, struct.pack(">hh", _duty(duty_m1), _duty(duty_m2)))
 
+    def set_serial_timeout(self, timeout_s: float) -> None:
+        """Arm the board's watchdog: both motors stop if no valid packet arrives for ``timeout_s``
+        (s, rounded to 0.1 s; 0.1–25.5 s — the board's 0, "never", is refused here)."""
+        tenths = round(timeout_s / SERIAL_TIMEOUT_STEP_S) if math.isfinite(timeout_s) else 0
+        if not 1 <= tenths <= 255:
+            raise ValueError(f"serial timeout must be in 0.1–25.5 s, got {timeout_s!r}")
+        self._write(CMD_SET_SERIAL_TIMEOUT, bytes([tenths]))
+
+    def read_serial_timeout(self) -> float:
+        """The board's watchdog timeout, s (0.0: disarmed)."""
+        return self._read(CMD_READ_SERIAL_TIMEOUT, 1)[0] * SERIAL_TIMEOUT_STEP_S
+
     def read_currents(self) -> tuple[float, float]:
         """Motor currents of channels 1 and 2, A (10 mA resolution, signed)."""
         m1, m2 = struct.unpack(">hh", self._read(CMD_READ_CURRENTS, 4))
@@ -165,6 +186,24 @@ class RoboClawCoilDrivers:
         for b, (d1, d2) in sorted(per_board.items()):
             self.boards[b].set_duties(d1, d2)
         self._duties = duties.astype(int)
+
+    def arm_watchdog(self, timeout_s: float) -> None:
+        """Set every board's serial timeout to ``timeout_s`` (s) and read it back.
+
+        Raises
+        ------
+        RoboClawError
+            A board did not take it (its answer differs): the coils would not stop on their own.
+        """
+        for b in sorted({b for b, _ in self.channels}):
+            board = self.boards[b]
+            board.set_serial_timeout(timeout_s)
+            got = board.read_serial_timeout()
+            if not math.isclose(got, round(timeout_s, 1), abs_tol=1e-9):
+                raise RoboClawError(
+                    f"RoboClaw {board.address:#x}: serial timeout reads {got:g} s "
+                    f"after setting {timeout_s:g} s"
+                )
 
     def read_currents(self) -> np.ndarray:
         readings = {b: self.boards[b].read_currents() for b in {b for b, _ in self.channels}}

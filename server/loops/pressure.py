@@ -7,9 +7,11 @@ u < −vent_threshold opens the vent valve for the cycle.
 
 This module is the one place pressure limits are enforced: a set-point outside
 ``[setpoint_min_pa, setpoint_max_pa]`` (``soft_control.toml``) is refused with a ValueError. A
-reading that is NaN, at or beyond the sensor's range limits, or stale (bit-identical for
-``stale_cycles`` cycles) puts the loop in its safe state — pumps off, vent open or valve closed
-per ``safe_state`` — latched until :meth:`PressureLoop.clear_fault`.
+reading that is NaN, at or beyond the sensor's range limits, or stale (one chamber's reading
+bit-identical for ``stale_cycles`` cycles: a single hung sensor is enough) puts the loop in its
+safe state — pumps off, vent open or valve closed per ``safe_state`` — latched until
+:meth:`PressureLoop.clear_fault`. The ``on_fault`` callback hears of each latch once, with a
+sentence naming the chamber, so the rig can log it and end its run.
 
 Threading: :meth:`cycle` runs on the loop's own thread (the server) or inline under a
 ``VirtualClock`` (headless); :meth:`set_setpoints`, :meth:`status` and :meth:`clear_fault` may
@@ -19,7 +21,7 @@ be called from any thread.
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -185,6 +187,9 @@ class PressureLoop:
         The rig's clock: the PID's dt is measured on it; :meth:`run_for` sleeps on it.
     rate_hz : float, optional
         Overrides ``params.rate_hz``.
+    on_fault : callable(str), optional
+        Called on the loop's thread when a fault latches, with what went wrong (e.g. "chamber
+        C2: sensor reading stale for 8 cycles"), after the chambers were made safe.
     """
 
     def __init__(
@@ -193,6 +198,7 @@ class PressureLoop:
         params: PressureLoopParams,
         clock: Clock,
         rate_hz: float | None = None,
+        on_fault: Callable[[str], None] | None = None,
     ) -> None:
         self.pneumatics = pneumatics
         self.params = params
@@ -205,8 +211,10 @@ class PressureLoop:
         self._lock = threading.Lock()
         self._setpoints = np.full(self.n, np.nan)
         self._fault: str | None = None
+        self._fault_detail = ""
+        self.on_fault = on_fault
         self._last_reading: np.ndarray | None = None
-        self._repeats = 0
+        self._repeats = np.zeros(self.n, dtype=int)  # per chamber
         self._last_t: float | None = None
         self._cycles = 0
         self._status = PressureStatus(
@@ -247,24 +255,43 @@ class PressureLoop:
         """Leave the safe state; regulation resumes at the next cycle from a reset PID."""
         with self._lock:
             self._fault = None
-            self._repeats = 0
+            self._fault_detail = ""
+            self._repeats[:] = 0
             self._last_reading = None
             self._pid.reset()
 
     # --- loop thread --------------------------------------------------------------------------
-    def _check(self, reading: np.ndarray) -> str | None:
+    @property
+    def fault_detail(self) -> str:
+        """What the latched fault is, in a sentence naming the chamber ("" when regulating)."""
+        with self._lock:
+            return self._fault_detail
+
+    def _check(self, reading: np.ndarray) -> tuple[str, str] | None:
+        """(fault code, sentence) for a bad reading, else None."""
+
+        def chambers(bad: np.ndarray) -> str:
+            return ", ".join(f"C{i + 1}" for i in np.flatnonzero(bad))
+
         if np.any(np.isnan(reading)):
-            return "nan"
+            return "nan", f"chamber {chambers(np.isnan(reading))}: no sensor reading"
         lo, hi = self.params.sensor_range
-        if np.any(reading <= lo) or np.any(reading >= hi):
-            return "range"
-        if self._last_reading is not None and np.array_equal(reading, self._last_reading):
-            self._repeats += 1
-        else:
-            self._repeats = 0
+        out = (reading <= lo) | (reading >= hi)
+        if np.any(out):
+            return "range", (
+                f"chamber {chambers(out)}: reading {reading[out][0] / 1e3:.2f} kPa at the "
+                f"sensor's range limit [{lo / 1e3:g}, {hi / 1e3:g}] kPa"
+            )
+        if self._last_reading is not None:
+            same = reading == self._last_reading
+            self._repeats = np.where(same, self._repeats + 1, 0)
         self._last_reading = reading.copy()
-        if self._repeats >= self.params.stale_cycles - 1:
-            return "stale"
+        stale = self._repeats >= self.params.stale_cycles - 1
+        if np.any(stale):
+            return "stale", (
+                f"chamber {chambers(stale)}: sensor reading stale, "
+                f"{self.params.stale_cycles} identical in a row (a hung sensor?)"
+            )
         return None
 
     def cycle(self) -> PressureStatus:
@@ -280,9 +307,13 @@ class PressureLoop:
         with self._lock:
             setpoints = self._setpoints.copy()
             fault = self._fault
+            latched = None
             if fault is None:
-                fault = self._check(reading)
-                self._fault = fault
+                found = self._check(reading)
+                if found is not None:
+                    fault, self._fault_detail = found
+                    self._fault = fault
+                    latched = self._fault_detail
             dt = 1.0 / self.rate_hz if self._last_t is None else now - self._last_t
             self._last_t = now
             if fault is not None:
@@ -300,6 +331,8 @@ class PressureLoop:
             self.pneumatics.safe(vent=self.params.safe_vent)
             with self._lock:
                 self._pid.reset()
+            if latched is not None and self.on_fault is not None:
+                self.on_fault(latched)
         else:
             self.pneumatics.actuate(pump, vent)
         with self._lock:

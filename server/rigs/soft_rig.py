@@ -147,7 +147,12 @@ class SoftRig(Rig):
         self.config = config
         self.params: ArmParams = arm_params_from_config(config["soft"])
         self.pressure_params = pressure_loop_params_from_config(config["soft_control"])
-        self.pressure = PressureLoop(devices.pneumatics, self.pressure_params, devices.clock)
+        self.pressure = PressureLoop(
+            devices.pneumatics,
+            self.pressure_params,
+            devices.clock,
+            on_fault=lambda why: self._on_loop_fault("soft.pressure", f"{why}; chambers safe"),
+        )
         self.point_period_s = float(point_period_s)
         self.settle_s = float(settle_s)
         self.checkpoint_dir = Path(checkpoint_dir).expanduser()
@@ -226,6 +231,15 @@ class SoftRig(Rig):
         return self.pressure.status()
 
     # ---------------------------------------------------------------- commands (any thread)
+    def require_ready(self) -> None:
+        super().require_ready()
+        detail = self.pressure.fault_detail
+        if detail:  # the chambers are held safe: a command would be silently ignored
+            raise RigBusy(
+                f"the pressure loop is in its safe state: {detail}. "
+                "Fix the cause, then clear the faults"
+            )
+
     def _ready(self) -> None:
         self.require_ready()
         if self.active_run is not None:

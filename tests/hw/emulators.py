@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import abc
 import os
+import random
 import select
 import struct
 import threading
+import time
 import tty
 from typing import ClassVar
 
@@ -37,6 +39,7 @@ class PtyDevice(abc.ABC):
     def _serve(self) -> None:
         while not self._stop.is_set():
             ready, _, _ = select.select([self.master], [], [], 0.01)
+            self.tick(time.monotonic())
             if not ready:
                 continue
             try:
@@ -56,6 +59,9 @@ class PtyDevice(abc.ABC):
     @abc.abstractmethod
     def parse(self, buffer: bytes) -> tuple[int, bytes]:
         """Consume one message from the front of ``buffer``: (bytes consumed, reply)."""
+
+    def tick(self, now: float) -> None:  # noqa: B027 (a device without timers keeps this)
+        """Called about every 10 ms with ``time.monotonic()``: the firmware's timers."""
 
     def close(self) -> None:
         self._stop.set()
@@ -77,15 +83,28 @@ def xmodem(data: bytes) -> int:
 
 
 class RoboClawEmulator(PtyDevice):
-    """Boards at ``addresses`` sharing one line; coil current = duty/32767·V/R."""
+    """Boards at ``addresses`` sharing one line; coil current = duty/32767·V/R.
 
-    WRITE_PAYLOAD: ClassVar[dict[int, int]] = {32: 2, 33: 2, 34: 4}
-    READS: ClassVar[set[int]] = {24, 49, 82}
+    Each board's serial timeout (command 14, tenths of a second, 0 = off) stops its motors when no
+    valid packet addressed to it has arrived for that long; ``watchdog_stops`` counts the stops.
+    """
+
+    WRITE_PAYLOAD: ClassVar[dict[int, int]] = {14: 1, 32: 2, 33: 2, 34: 4}
+    READS: ClassVar[set[int]] = {15, 24, 49, 82}
 
     def __init__(self, addresses=(0x80, 0x81), supply_v=27.0, resistance=2.7) -> None:
         self.duties = {a: [0, 0] for a in addresses}
+        self.serial_timeout_tenths = dict.fromkeys(addresses, 0)
+        self.last_packet = dict.fromkeys(addresses, time.monotonic())
+        self.watchdog_stops = dict.fromkeys(addresses, 0)
         self.supply_v, self.resistance = supply_v, resistance
         super().__init__()
+
+    def tick(self, now: float) -> None:
+        for a, tenths in self.serial_timeout_tenths.items():
+            if tenths and now - self.last_packet[a] > tenths / 10 and any(self.duties[a]):
+                self.duties[a] = [0, 0]
+                self.watchdog_stops[a] += 1
 
     def parse(self, buffer: bytes) -> tuple[int, bytes]:
         if len(buffer) < 2:
@@ -94,12 +113,15 @@ class RoboClawEmulator(PtyDevice):
         if address not in self.duties:
             return 1, b""  # not for a board on this line
         if command in self.READS:
+            self.last_packet[address] = time.monotonic()
             if command == 49:
                 scale = self.supply_v / self.resistance * 100 / 32767
                 amps = [round(d * scale) for d in self.duties[address]]
                 data = struct.pack(">hh", *amps)
             elif command == 24:
                 data = struct.pack(">H", round(self.supply_v * 10))
+            elif command == 15:
+                data = bytes([self.serial_timeout_tenths[address]])
             else:
                 data = struct.pack(">H", 312)
             return 2, data + struct.pack(">H", xmodem(buffer[:2] + data))
@@ -111,6 +133,10 @@ class RoboClawEmulator(PtyDevice):
         body, crc = buffer[: 2 + n], struct.unpack(">H", buffer[2 + n : 4 + n])[0]
         if crc != xmodem(body):
             return 4 + n, b""  # the firmware ignores a corrupt packet: no ACK
+        self.last_packet[address] = time.monotonic()
+        if command == 14:
+            self.serial_timeout_tenths[address] = body[2]
+            return 4 + n, b"\xff"
         values = struct.unpack(">" + "h" * (n // 2), body[2:])
         if command == 34:
             self.duties[address] = list(values)
@@ -166,19 +192,35 @@ class STSEmulator(PtyDevice):
 
 
 class BridgeEmulator(PtyDevice):
-    """The I/O bridge firmware: steppers jump to targets, pressures are settable."""
+    """The I/O bridge firmware: steppers jump to targets, pressures are settable; its watchdog
+    makes ``SAFE,1`` when no valid line has arrived for ``WATCHDOG_S`` (counted in
+    ``watchdog_safes``)."""
+
+    WATCHDOG_S = 0.5
 
     def __init__(self) -> None:
+        self.last_line = time.monotonic()
+        self.watchdog_safes = 0
         self.steps = [0, 0, 0, 0]
         self.pumps = [0, 0]
-        self.vents = [0, 0]
-        self.pressures = [101325, 101325]
+        self.vents = [1, 1]  # the firmware boots safe
+        self.pressures = [101325, 101325]  # the chambers' true pressures, Pa
+        self.noise_pa = 12.0  # a live BMP280's noise; readings are sent in whole Pa
+        self.frozen = [False, False]  # a hung sensor repeats its last reading
+        self._rng = random.Random(0)
+        self.sent = [101325, 101325]
         self.flags = [0, 0]
         self.safe_calls: list[int] = []
         # A reply to an earlier request, delivered just before the next one's (a late reply the
         # host's flush missed): set it to test how the host resynchronises.
         self.late = b""
         super().__init__()
+
+    def tick(self, now: float) -> None:
+        vented = self.vents == [1, 1] and self.pumps == [0, 0]
+        if now - self.last_line > self.WATCHDOG_S and not vented:
+            self.pumps, self.vents = [0, 0], [1, 1]
+            self.watchdog_safes += 1
 
     def parse(self, buffer: bytes) -> tuple[int, bytes]:
         used, reply = self._answer(buffer)
@@ -197,6 +239,7 @@ class BridgeEmulator(PtyDevice):
             check ^= ch
         if not line.startswith("$") or cs != f"{check:02X}":
             return end + 1, self._say("ERR,checksum")
+        self.last_line = time.monotonic()
         name, *args = body.split(",")
         if name == "STEP" and len(args) == 5:
             self.steps = [int(a) for a in args[:4]]
@@ -207,7 +250,10 @@ class BridgeEmulator(PtyDevice):
                 return end + 1, self._say("ERR,duty out of range")
             self.pumps, self.vents = [int(a) for a in args[:2]], [int(a) for a in args[2:]]
         elif name == "PRES?":
-            fields = [*map(str, self.pressures), *map(str, self.flags)]
+            for i, p in enumerate(self.pressures):
+                if not self.frozen[i]:
+                    self.sent[i] = round(p + self._rng.gauss(0.0, self.noise_pa))
+            fields = [*map(str, self.sent), *map(str, self.flags)]
             return end + 1, self._say("PRES," + ",".join(fields))
         elif name == "SAFE" and len(args) == 1:
             self.pumps = [0, 0]

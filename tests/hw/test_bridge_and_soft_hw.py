@@ -50,7 +50,7 @@ def test_pneumatics_duties_in_permille_and_flagged_readings_are_nan(rig):
     assert (bridge_emu.pumps, bridge_emu.vents) == ([250, 1000], [0, 1])
     bridge_emu.pressures, bridge_emu.flags = [105000, 110000], [0, 1]
     p = pneu.read_pressures()
-    assert p[0] == 105000.0 and np.isnan(p[1])
+    assert p[0] == bridge_emu.sent[0] and abs(p[0] - 105000) < 100 and np.isnan(p[1])
     pneu.safe(vent=True)
     assert bridge_emu.pumps == [0, 0] and bridge_emu.vents == [1, 1]
 
@@ -62,7 +62,7 @@ def test_a_late_reply_is_skipped_not_taken_for_the_next_one(rig):
     assert bridge_emu.safe_calls[-1] == 1 and bridge.stale_replies == 1
     bridge_emu.late = bridge_emu._say("OK")
     pressures, flags = bridge.pressures()
-    assert pressures.tolist() == [101325.0, 101325.0] and flags.tolist() == [0, 0]
+    assert pressures.tolist() == bridge_emu.sent and flags.tolist() == [0, 0]
     assert bridge.stale_replies == 2
 
 

@@ -49,7 +49,7 @@ def test_soft_hw_devices_open_bridge_bus_and_camera(video):
         devices = hw_soft_devices(section, VirtualClock())
         devices.motors.move_to(np.array([1, 2, 3, 4]), np.array([0, 0, 0, 10]))
         assert devices.motors.positions()[1].tolist() == [0, 0, 0, 10]
-        assert devices.pneumatics.read_pressures().tolist() == [101325.0, 101325.0]
+        assert devices.pneumatics.read_pressures().tolist() == bridge.sent  # whole Pa, noisy
         assert devices.camera.read_pose() is None  # a blank frame has no tag
     finally:
         bridge.close()

@@ -1,5 +1,7 @@
 """RoboClaw packet serial against a byte-level emulated board on a pty."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -65,3 +67,54 @@ def test_out_of_range_duty_and_mapping_are_refused(board):
         RoboClaw(port, 0x80).set_duty(1, 40000)
     with pytest.raises(ValueError, match="same driver channel"):
         RoboClawCoilDrivers([RoboClaw(port, 0x80)], [(0, 1), (0, 1)])
+
+
+def test_serial_timeout_packet_is_byte_exact_and_reads_back(board):
+    emu, port = board
+    claw = RoboClaw(port, 0x81)
+    claw.set_serial_timeout(0.5)
+    body = bytes([0x81, 14, 5])  # one byte of tenths of a second
+    assert bytes(emu.received) == body + xmodem(body).to_bytes(2, "big")
+    assert emu.serial_timeout_tenths[0x81] == 5
+    assert claw.read_serial_timeout() == pytest.approx(0.5)
+    for bad in (0.0, 0.04, 25.6, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="serial timeout"):
+            claw.set_serial_timeout(bad)
+
+
+def test_armed_boards_stop_the_coils_when_the_host_goes_quiet(board):
+    emu, port = board
+    drivers = RoboClawCoilDrivers(
+        [RoboClaw(port, 0x80), RoboClaw(port, 0x81)], [(0, 1), (0, 2), (1, 1), (1, 2)]
+    )
+    drivers.arm_watchdog(0.2)
+    assert emu.serial_timeout_tenths == {0x80: 2, 0x81: 2}
+    duties = np.array([1000, -1000, 2000, -2000])
+    for _ in range(10):  # a host writing every 50 ms keeps them running
+        drivers.set_duties(duties)
+        time.sleep(0.05)
+    assert emu.watchdog_stops == {0x80: 0, 0x81: 0}
+    assert emu.duties == {0x80: [1000, -1000], 0x81: [2000, -2000]}
+    deadline = time.monotonic() + 3.0  # then the host goes quiet
+    while any(d for v in emu.duties.values() for d in v) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert emu.duties == {0x80: [0, 0], 0x81: [0, 0]}
+    assert emu.watchdog_stops == {0x80: 1, 0x81: 1}
+
+
+def test_a_board_that_does_not_keep_the_timeout_is_refused():
+    class Forgetful(RoboClawEmulator):  # ACKs command 14 and keeps nothing (other firmware)
+        def parse(self, buffer):
+            used, reply = super().parse(buffer)
+            self.serial_timeout_tenths[0x80] = 0
+            return used, reply
+
+    other = Forgetful(addresses=(0x80,))
+    port = other.open_port()
+    try:
+        drivers = RoboClawCoilDrivers([RoboClaw(port, 0x80)], [(0, 1), (0, 2)])
+        with pytest.raises(RoboClawError, match=r"serial timeout reads 0 s after setting 0\.5 s"):
+            drivers.arm_watchdog(0.5)
+    finally:
+        port.close()
+        other.close()

@@ -3,6 +3,8 @@ camera) talking to byte-level emulators; the e-stop reaches the bridge as its SA
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import cv2
@@ -50,7 +52,8 @@ def test_soft_rig_in_hw_mode_runs_its_loops_and_estops_the_bridge(tmp_path):
             rig = app.state.runtime.rigs["soft"]
             assert rig.loops["soft.pressure"].wait_cycles(10)
             st = c.get("/api/soft/state", headers=auth(VIEWER)).json()["state"]
-            assert st["pressure"]["measured_kpa"] == [101.325, 101.325]  # the bridge's reading
+            # the bridge's readings: 1 atm and a live sensor's noise
+            assert np.allclose(st["pressure"]["measured_kpa"], 101.325, atol=0.1)
             assert st["tip"] is None and st["backbone_mm"] is None  # no tag, no twin
             lease = c.post("/api/leases/soft", headers=auth()).json()["lease_id"]
             r = c.put("/api/soft/cc", headers=auth(lease=lease), json={"segments": [
@@ -61,6 +64,36 @@ def test_soft_rig_in_hw_mode_runs_its_loops_and_estops_the_bridge(tmp_path):
             while bridge.steps == [0, 0, 0, 0] and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert bridge.steps == r.json()["c1_steps"]  # the slides got the C1 command
+            r = c.put(
+                "/api/soft/pressures", headers=auth(lease=lease), json={"pressures_kpa": [104, 103]}
+            )
+            assert r.status_code == 200, r.text
+            _wait(lambda: any(bridge.pumps))  # the pressure loop pumps (the sensor stays at 1 atm)
+            time.sleep(0.6)
+            assert any(bridge.pumps) and bridge.watchdog_safes == 0  # the host feeds the watchdog
+            # a hung sensor: the chambers go safe, the fault is logged, commands are refused
+            bridge.frozen = [True, False]
+
+            def state():
+                return c.get("/api/soft/state", headers=auth(VIEWER)).json()
+
+            _wait(lambda: state()["status"]["faults"])
+            st = state()
+            assert bridge.pumps == [0, 0] and bridge.vents == [1, 1]
+            assert st["state"]["pressure"]["fault"] == "stale"
+            assert "chamber C1: sensor reading stale" in st["status"]["faults"][0]["message"]
+            events = c.get("/api/events", headers=auth(VIEWER)).json()["events"]
+            assert any("C1: sensor reading stale" in e["message"] for e in events)
+            r = c.put(
+                "/api/soft/pressures", headers=auth(lease=lease), json={"pressures_kpa": [104, 103]}
+            )
+            assert r.status_code == 409 and "chamber C1" in r.json()["detail"]
+            bridge.frozen = [False, False]  # the sensor is fixed; the operator clears the fault
+            assert c.post("/api/soft/faults/clear", headers=auth(lease=lease)).status_code == 200
+            r = c.put(
+                "/api/soft/pressures", headers=auth(lease=lease), json={"pressures_kpa": [104, 103]}
+            )
+            assert r.status_code == 200, r.text
             e = c.post("/api/estop", json={"reason": "hw test"}, headers=auth(VIEWER))
             assert e.status_code == 200
             assert bridge.pumps == [0, 0] and bridge.vents == [1, 1]  # vent policy (default)
@@ -90,33 +123,44 @@ def _needle_video(path, config, n_frames):
     return str(path)
 
 
+def _magnetic_hw_app(tmp_path, boards):
+    """The app with the magnetic rig on ``boards`` and a replayed camera; the soft rig off."""
+    s = make_settings(tmp_path)
+    video = _needle_video(tmp_path / "top.avi", s.config, 1500)
+    cfg = dict(s.config)
+    hw = {
+        **cfg["hardware"]["magnetic"],
+        "port": boards.path,
+        "camera_source": video,
+        "timeout_s": 0.5,
+    }
+    cfg["hardware"] = {**cfg["hardware"], "magnetic": hw}
+    s = s.model_copy(
+        update={
+            "config": cfg,
+            "rigs": s.rigs.model_copy(
+                update={
+                    "magnetic": "hw",
+                    "soft": "off",
+                    "magnetic_models": ["dipole"],
+                    "magnetic_model": "dipole",
+                }
+            ),
+        }
+    )
+    return create_app(s, frontend_dir=None)
+
+
+def _wait(predicate, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_path):
     boards = RoboClawEmulator()
     try:
-        s = make_settings(tmp_path)
-        video = _needle_video(tmp_path / "top.avi", s.config, 1500)
-        cfg = dict(s.config)
-        hw = {
-            **cfg["hardware"]["magnetic"],
-            "port": boards.path,
-            "camera_source": video,
-            "timeout_s": 0.5,
-        }
-        cfg["hardware"] = {**cfg["hardware"], "magnetic": hw}
-        s = s.model_copy(
-            update={
-                "config": cfg,
-                "rigs": s.rigs.model_copy(
-                    update={
-                        "magnetic": "hw",
-                        "soft": "off",
-                        "magnetic_models": ["dipole"],
-                        "magnetic_model": "dipole",
-                    }
-                ),
-            }
-        )
-        app = create_app(s, frontend_dir=None)
+        app = _magnetic_hw_app(tmp_path, boards)
         with TestClient(app) as c:
             h = c.get("/api/health", headers=auth(VIEWER)).json()
             assert h["rigs"]["magnetic"]["mode"] == "hw" and h["rigs_off"] == ["soft"]
@@ -134,11 +178,7 @@ def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_
             )
             assert r.status_code == 200, r.text
             # 5 mm off target: the PID asks for force, the boards receive non-zero duties
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline and not any(
-                d for v in boards.duties.values() for d in v
-            ):
-                time.sleep(0.01)
+            _wait(lambda: any(d for v in boards.duties.values() for d in v))
             duties = [d for a in (0x80, 0x81) for d in boards.duties[a]]
             assert any(duties), duties
             st = c.get("/api/magnetic/state", headers=auth(VIEWER)).json()["state"]
@@ -150,5 +190,34 @@ def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_
             assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}  # coils at zero current
             time.sleep(0.1)
             assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}  # and they stay there
+            # opening the boards armed their own watchdog ([hardware.magnetic] board_watchdog_s)
+            assert boards.serial_timeout_tenths == {0x80: 5, 0x81: 5}
+            assert boards.watchdog_stops == {0x80: 0, 0x81: 0}  # the loop never went quiet
+    finally:
+        boards.close()
+
+
+def test_a_killed_magnetic_rig_process_leaves_the_coils_to_the_boards_watchdog(tmp_path):
+    boards = RoboClawEmulator()
+    try:
+        app = _magnetic_hw_app(tmp_path, boards)
+        with TestClient(app) as c:
+            rig = app.state.runtime.rigs["magnetic"]
+            lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+            r = c.put(
+                "/api/magnetic/target",
+                json={"x_mm": 0, "y_mm": 0, "heading_deg": 17},
+                headers=auth(lease=lease),
+            )
+            assert r.status_code == 200, r.text
+            _wait(lambda: any(d for v in boards.duties.values() for d in v))
+            assert any(d for v in boards.duties.values() for d in v)  # coils energised
+            os.kill(rig.pid, signal.SIGKILL)  # nothing on the host can zero them now
+            t_kill = time.monotonic()
+            _wait(lambda: not any(d for v in boards.duties.values() for d in v))
+            quiet_for = time.monotonic() - t_kill
+            assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}
+            assert sum(boards.watchdog_stops.values()) >= 1  # the boards did it
+            assert quiet_for < 1.5  # about the 0.5 s timeout (the emulator's thread may lag)
     finally:
         boards.close()

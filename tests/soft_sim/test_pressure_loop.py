@@ -104,3 +104,32 @@ def test_a_frozen_sensor_is_detected_as_stale():
         clock.advance(0.01)
         faults.append(loop.cycle().fault)
     assert faults[-1] == "stale" and faults[0] is None
+
+
+def test_one_hung_sensor_is_enough_and_the_fault_is_reported_once():
+    cfg, clock, arm, loop = rig()
+    heard = []
+    loop.on_fault = heard.append
+    loop.set_setpoints(np.array([99000.0, 99000.0]))
+    loop.run_for(0.3)
+    read = arm.pneumatics.read_pressures
+    held = read()[1]
+
+    def c2_hung():  # C1 live and noisy, C2 repeating its last register values
+        p = np.array(read(), float)
+        p[1] = held
+        return p
+
+    arm.pneumatics.read_pressures = c2_hung
+    n = cfg["soft_control"]["pressure"]["stale_cycles"]
+    faults = []
+    for _ in range(n + 3):
+        clock.advance(0.01)
+        faults.append(loop.cycle().fault)
+    # the first C2 reading is new (the noisy one before it differed); n identical ones latch it
+    assert faults[: n - 1] == [None] * (n - 1) and faults[n - 1 :] == ["stale"] * 4
+    assert heard == [f"chamber C2: sensor reading stale, {n} identical in a row (a hung sensor?)"]
+    assert loop.fault_detail == heard[0]
+    assert np.all(arm.pneumatics.pump == 0)  # safe: pumps off (and vented by default)
+    loop.clear_fault()
+    assert loop.fault_detail == ""
