@@ -190,9 +190,13 @@ class Rig(abc.ABC):
 
     def _on_loop_fault(self, loop_name: str, message: str) -> None:
         # On the loop thread, right after LoopThread called safe() through on_fault.
+        self.close_run("fault", {"fault": message})
+        self.record_fault(loop_name, message)
+
+    def record_fault(self, loop_name: str, message: str) -> None:
+        """A fault that made the rig safe: in the status (until cleared) and the event log."""
         self._faults.append({"loop": loop_name, "message": message, "t_unix_s": time.time()})
         del self._faults[:-20]
-        self.close_run("fault", {"fault": message})
         self.events.emit("error", self.name, f"loop {loop_name} fault: {message}")
 
     def on_loop_exception(self, exc: BaseException) -> None:

@@ -99,6 +99,7 @@ class MagneticRig(Rig):
         self._acc = np.zeros(3)  # n, Σ|e_pos|², Σ e_heading² of the recorded run
         self._last_measured = np.full(3, np.nan)
         self._last_fault = False
+        self._reset_pending = False
         self._lock = threading.Lock()
         self.add_loop(
             LoopThread(
@@ -118,7 +119,16 @@ class MagneticRig(Rig):
         self.devices.drivers.stop()
 
     def on_reset(self) -> None:
+        self._reset_pending = True  # the loop thread applies it at its next cycle
         self._commands.put(("reset",))
+
+    def require_ready(self) -> None:
+        super().require_ready()
+        if self.loop.fault and not self._reset_pending:  # coils held at zero: say so
+            raise RigBusy(
+                f"the control loop is in its safe state: {self.loop.fault_reason}. "
+                "Fix the cause, then clear the faults"
+            )
 
     # ---------------------------------------------------------------- commands (any thread)
     def model_names(self) -> list[str]:
@@ -238,6 +248,7 @@ class MagneticRig(Rig):
             elif kind in ("hold_here", "reset"):
                 if kind == "reset":
                     self.loop.reset()
+                    self._reset_pending = False
                 self._recording = None
                 here = self._last_measured
                 if np.all(np.isfinite(here)):
@@ -258,13 +269,12 @@ class MagneticRig(Rig):
                 self._acc += (1.0, e[0] ** 2 + e[1] ** 2, float(np.angle(np.exp(1j * e[2]))) ** 2)
             if self.loop.fault and not self._last_fault:
                 self.close_run("fault", {**self._summary(), "fault": self.loop.fault_reason})
-                self.events.emit("error", self.name, f"loop fault: {self.loop.fault_reason}")
                 self._recording = None
             elif self.loop.path_done:
                 self.close_run("completed", self._summary())
                 self._recording = None
-        elif self.loop.fault and not self._last_fault:
-            self.events.emit("error", self.name, f"loop fault: {self.loop.fault_reason}")
+        if self.loop.fault and not self._last_fault:
+            self.record_fault("magnetic.control", f"{self.loop.fault_reason}; coils at zero")
         self._last_fault = self.loop.fault
         return self._snapshot(s)
 

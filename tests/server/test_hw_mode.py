@@ -103,9 +103,10 @@ def test_soft_rig_in_hw_mode_runs_its_loops_and_estops_the_bridge(tmp_path):
         bus.close()
 
 
-def _needle_video(path, config, n_frames):
+def _needle_video(path, config, n_frames, needle=True):
     """A replayed top-camera recording: the twin's renderer draws the needle at rest at
-    (5, 0) mm, heading 0.3 rad (640 × 512 px at 4.8 px/mm keeps the file and decoding small)."""
+    (5, 0) mm, heading 0.3 rad (640 × 512 px at 4.8 px/mm keeps the file and decoding small);
+    ``needle=False``: the empty dish (the needle far outside the frame)."""
     import copy
 
     from server.sim.magnetic.camera import CameraParams, Renderer
@@ -113,7 +114,8 @@ def _needle_video(path, config, n_frames):
     cfg = copy.deepcopy(dict(config))
     cfg["magnetic_sim"]["camera"].update(width=640, height=512, px_per_mm=4.8)
     params = CameraParams.from_config(cfg)
-    frame = Renderer(params, np.random.default_rng(0)).render(np.array([0.005, 0.0]), 0.3)
+    where = np.array([0.005, 0.0]) if needle else np.array([1.0, 1.0])
+    frame = Renderer(params, np.random.default_rng(0)).render(where, 0.3)
     writer = cv2.VideoWriter(
         str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, (params.width, params.height)
     )
@@ -123,10 +125,11 @@ def _needle_video(path, config, n_frames):
     return str(path)
 
 
-def _magnetic_hw_app(tmp_path, boards):
-    """The app with the magnetic rig on ``boards`` and a replayed camera; the soft rig off."""
+def _magnetic_hw_app(tmp_path, boards, needle=True):
+    """The app with the magnetic rig on ``boards`` and a replayed camera (of the needle at rest,
+    or of the empty dish); the soft rig off."""
     s = make_settings(tmp_path)
-    video = _needle_video(tmp_path / "top.avi", s.config, 1500)
+    video = _needle_video(tmp_path / "top.avi", s.config, 1500, needle)
     cfg = dict(s.config)
     hw = {
         **cfg["hardware"]["magnetic"],
@@ -219,5 +222,33 @@ def test_a_killed_magnetic_rig_process_leaves_the_coils_to_the_boards_watchdog(t
             assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}
             assert sum(boards.watchdog_stops.values()) >= 1  # the boards did it
             assert quiet_for < 1.5  # about the 0.5 s timeout (the emulator's thread may lag)
+    finally:
+        boards.close()
+
+
+def test_a_lost_needle_zeroes_the_coils_is_logged_and_refuses_commands_until_cleared(tmp_path):
+    boards = RoboClawEmulator()
+    try:
+        app = _magnetic_hw_app(tmp_path, boards, needle=False)
+        with TestClient(app) as c:
+
+            def state():
+                return c.get("/api/magnetic/state", headers=auth(VIEWER)).json()
+
+            _wait(lambda: state()["status"]["faults"])
+            st = state()
+            assert "consecutive frames without the needle" in st["status"]["faults"][0]["message"]
+            assert not st["state"]["energised"] and boards.duties == {0x80: [0, 0], 0x81: [0, 0]}
+            events = c.get("/api/events", headers=auth(VIEWER)).json()["events"]
+            assert any("without the needle" in e["message"] for e in events)
+            lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+            target = {"x_mm": 0, "y_mm": 0, "heading_deg": 17}
+            r = c.put("/api/magnetic/target", json=target, headers=auth(lease=lease))
+            assert r.status_code == 409 and "without the needle" in r.json()["detail"]
+            r = c.post("/api/magnetic/faults/clear", headers=auth(lease=lease))
+            assert r.status_code == 200, r.text
+            assert state()["status"]["faults"] == []
+            r = c.put("/api/magnetic/target", json=target, headers=auth(lease=lease))
+            assert r.status_code == 200, r.text  # accepted; the loop retries from a clean state
     finally:
         boards.close()
