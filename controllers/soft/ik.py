@@ -36,6 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from controllers.soft import pcc
 from controllers.soft.arm import ArmParams, JointLimits
@@ -320,13 +321,11 @@ def _seg_scalar(u: float, v: float, L: float) -> tuple:
     if t == 0.0:
         S, G = 1.0, 0.5
     else:
-        h = math.sin(0.5 * t)
-        S, G = math.sin(t) / t, 2.0 * h * h / t2
+        s, h = math.sin(t), math.sin(0.5 * t)
+        S, G = s / t, 2.0 * h * h / t2
     if t < _SERIES_BELOW_SCALAR:
         Sd, Gd = _poly(t2, _DS), _poly(t2, _DG)
     else:
-        s = math.sin(t)
-        h = math.sin(0.5 * t)
         Sd = (t * c - s) / (t2 * t)
         Gd = (t * s - 4.0 * h * h) / (t2 * t2)
     uvG = u * v * G
@@ -374,28 +373,45 @@ def _omega(dR: tuple, R: tuple) -> tuple:
 
 
 def _geometric_scalar(x: list[float]) -> tuple[tuple, tuple, list[tuple]]:
-    """Tip R, p and the 3n geometric Jacobian columns (6-tuples), as geometric_jacobian_uvl."""
+    """Tip R, p and the 3n geometric Jacobian columns (6-tuples), as geometric_jacobian_uvl.
+
+    Parameters
+    ----------
+    x : list of 3n floats
+        (u, v, L) per segment, rad, rad, m.
+
+    Returns
+    -------
+    R : 9-tuple
+        Tip rotation, row-major.
+    p : 3-tuple
+        Tip position, m.
+    cols : list of 3n 6-tuples
+        Column j: ∂p/∂x_j, then the base-frame angular velocity ω per unit of x_j.
+    """
     n = len(x) // 3
     segs = [_seg_scalar(x[3 * i], x[3 * i + 1], x[3 * i + 2]) for i in range(n)]
-    # Frames before each segment, and the tip seen from the end of each segment.
-    Rs, ps = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)], [(0.0, 0.0, 0.0)]
-    for Ri, pi, *_ in segs:
-        q = _mv(Rs[-1], pi)
-        ps.append((ps[-1][0] + q[0], ps[-1][1] + q[1], ps[-1][2] + q[2]))
-        Rs.append(_mm(Rs[-1], Ri))
-    tip = [(0.0, 0.0, 0.0)] * (n + 1)
-    for i in range(n - 1, -1, -1):
+    # The tip seen from the start of each segment: s_i = p_i + R_i s_(i+1), s_n = 0.
+    tip = [segs[-1][1]] * n
+    for i in range(n - 2, -1, -1):
         q = _mv(segs[i][0], tip[i + 1])
         p = segs[i][1]
         tip[i] = (p[0] + q[0], p[1] + q[1], p[2] + q[2])
     cols: list[tuple] = []
+    P = None  # rotation of the frame before segment i; None for the base, to skip products by I
     for i, (Ri, _, dRu, dpu, dRv, dpv, dpL) in enumerate(segs):
-        P, s = Rs[i], tip[i + 1]
+        s0, s1, s2 = tip[i + 1] if i + 1 < n else (0.0, 0.0, 0.0)
         for dR, dp in ((dRu, dpu), (dRv, dpv)):
-            a = _mv(dR, s)
-            cols.append(_mv(P, (a[0] + dp[0], a[1] + dp[1], a[2] + dp[2])) + _mv(P, _omega(dR, Ri)))
-        cols.append((*_mv(P, dpL), 0.0, 0.0, 0.0))
-    return Rs[-1], ps[-1], cols
+            lin = (
+                dR[0] * s0 + dR[1] * s1 + dR[2] * s2 + dp[0],
+                dR[3] * s0 + dR[4] * s1 + dR[5] * s2 + dp[1],
+                dR[6] * s0 + dR[7] * s1 + dR[8] * s2 + dp[2],
+            )  # ∂p/∂x = dR s + dp, in the frame before the segment
+            ang = _omega(dR, Ri)
+            cols.append(lin + ang if P is None else _mv(P, lin) + _mv(P, ang))
+        cols.append((*(dpL if P is None else _mv(P, dpL)), 0.0, 0.0, 0.0))
+        P = Ri if P is None else _mm(P, Ri)
+    return P, tip[0], cols
 
 
 def _rotvec_scalar(Rt: tuple, R: tuple) -> tuple:
@@ -416,46 +432,148 @@ def _rotvec_scalar(Rt: tuple, R: tuple) -> tuple:
 
 
 def _evaluate_scalar(x: list[float], Rt: tuple, pt: tuple, wv: tuple) -> tuple:
+    """Weighted residual and Jacobian of one configuration, on Python floats.
+
+    Parameters
+    ----------
+    x : list of 3n floats
+        (u, v, L) per segment, rad and m.
+    Rt, pt : 9-tuple (row-major), 3-tuple
+        Target rotation and position (m).
+    wv : 6-tuple
+        Weights on (x, y, z, rot_x, rot_y, rot_z), the rotation ones times the orientation scale.
+
+    Returns
+    -------
+    r : list of 6 floats
+        Weighted error (m).
+    J : list of 3n lists of 6 floats
+        Weighted geometric Jacobian, J[j] is column j (∂ error / ∂x_j).
+    cost : float
+        r · r, m².
+    e : 6-tuple
+        Unweighted error: position (m) and rotation vector of Rt Rᵀ (rad).
+    """
     R, p, cols = _geometric_scalar(x)
     e = (pt[0] - p[0], pt[1] - p[1], pt[2] - p[2], *_rotvec_scalar(Rt, R))
-    r = [e[k] * wv[k] for k in range(6)]
-    J = [[c[k] * wv[k] for k in range(6)] for c in cols]  # J[j] is column j
-    return r, J, sum(v * v for v in r)
+    w0, w1, w2, w3, w4, w5 = wv
+    r = [e[0] * w0, e[1] * w1, e[2] * w2, e[3] * w3, e[4] * w4, e[5] * w5]
+    J = [[c[0] * w0, c[1] * w1, c[2] * w2, c[3] * w3, c[4] * w4, c[5] * w5] for c in cols]
+    cost = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3] + r[4] * r[4] + r[5] * r[5]
+    return r, J, cost, e
+
+
+def _solve_small(A: list[list[float]], b: list[float]) -> list[float]:
+    """Solve the small dense system A x = b (LU with partial pivoting, LAPACK ``gesv``).
+
+    The normal equations of one target are at most 3n × 3n (6 × 6 for two segments). For these,
+    ``numpy.linalg.solve`` is mostly call overhead (measured ≈ 6 µs per call with the list
+    conversion, 2-core VM), and so is Gaussian elimination in Python floats (≈ 10 µs: ~100
+    interpreted multiply-adds). LAPACK's ``dgesv`` called directly through scipy (already a
+    dependency) takes ≈ 2.3 µs and is the routine ``numpy.linalg.solve`` runs for the batched
+    path, so both paths do the same arithmetic.
+
+    Parameters
+    ----------
+    A : list of k lists of k floats
+        The matrix, row by row.
+    b : list of k floats
+        Right-hand side.
+
+    Returns
+    -------
+    list of k floats
+        The solution x.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If A is exactly singular (as ``numpy.linalg.solve``).
+    """
+    _, _, x, info = _dgesv(A, b)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x.tolist()
 
 
 def _step_scalar(x: list[float], J: list, r: list, lam: float, lim: tuple) -> list[float]:
-    """As _bounded_step, for one target (the 3n × 3n algebra in numpy, the rest in floats)."""
+    """As :func:`_bounded_step`, for one target, on Python floats.
+
+    Parameters
+    ----------
+    x : list of 3n floats
+        Current (u, v, L) per segment.
+    J : list of 3n lists of 6 floats
+        Weighted Jacobian columns at x (see :func:`_evaluate_scalar`).
+    r : list of 6 floats
+        Weighted error at x, m.
+    lam : float
+        Marquardt damping λ.
+    lim : tuple of 3 tuples of n floats
+        θmax (rad), Lmin, Lmax (m) per segment.
+
+    Returns
+    -------
+    list of 3n floats
+        The step δx in (u, v, L).
+    """
     theta_max, lmin, lmax = lim
     m = len(x)
-    Q = np.zeros((m, m))
-    upper = np.zeros(m, dtype=bool)
-    lower = np.zeros(m, dtype=bool)
+    # Columns of Jy = J Q, with Q mapping (radial, tangential, L) per segment to (u, v, L):
+    # only the (u, v) column pairs are rotated, by the bending direction (c, s).
+    Jy = list(J)
+    directions = []
+    upper, lower = [], []  # coordinates on an upper / lower limit
     for i in range(m // 3):
-        u, v = x[3 * i], x[3 * i + 1]
-        t = math.hypot(u, v)
-        c, s = (u / t, v / t) if t > 0 else (1.0, 0.0)
+        a, b, k = 3 * i, 3 * i + 1, 3 * i + 2
+        t = math.hypot(x[a], x[b])
+        c, s = (x[a] / t, x[b] / t) if t > 0 else (1.0, 0.0)
+        directions.append((c, s))
+        p0, p1, p2, p3, p4, p5 = J[a]
+        q0, q1, q2, q3, q4, q5 = J[b]
+        Jy[a] = (c * p0 + s * q0, c * p1 + s * q1, c * p2 + s * q2,
+                 c * p3 + s * q3, c * p4 + s * q4, c * p5 + s * q5)  # fmt: skip
+        Jy[b] = (c * q0 - s * p0, c * q1 - s * p1, c * q2 - s * p2,
+                 c * q3 - s * p3, c * q4 - s * p4, c * q5 - s * p5)  # fmt: skip
+        if t >= theta_max[i] * (1.0 - 1e-12):
+            upper.append(a)
+        if x[k] >= lmax[i]:
+            upper.append(k)
+        if x[k] <= lmin[i]:
+            lower.append(k)
+    # H = JyᵀJy + λ diag(JyᵀJy + 1e-12) and g = Jyᵀ r, the 6-term dot products written out.
+    r0, r1, r2, r3, r4, r5 = r
+    g = [0.0] * m
+    H = [[0.0] * m for _ in range(m)]
+    for i in range(m):
+        a0, a1, a2, a3, a4, a5 = Jy[i]
+        g[i] = a0 * r0 + a1 * r1 + a2 * r2 + a3 * r3 + a4 * r4 + a5 * r5
+        Hi = H[i]
+        for j in range(i, m):
+            b0, b1, b2, b3, b4, b5 = Jy[j]
+            Hi[j] = H[j][i] = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 + a4 * b4 + a5 * b5
+        Hi[i] += lam * (Hi[i] + 1e-12)
+    dy = _solve_small(H, g)
+    if upper or lower:
+        # Active set: freeze the coordinates that push out through their limit, solve the rest.
+        # (At most three solves in all, as _bounded_step.)
+        free = list(range(m))
+        for _ in range(2):
+            blocked = {i for i in upper if dy[i] > 0} | {i for i in lower if dy[i] < 0}
+            if not blocked:
+                break
+            free = [i for i in free if i not in blocked]
+            dy = [0.0] * m
+            if free:
+                sub = _solve_small([[H[i][j] for j in free] for i in free], [g[i] for i in free])
+                for i, d in zip(free, sub, strict=True):
+                    dy[i] = d
+    step = list(dy)  # Q dy
+    for i, (c, s) in enumerate(directions):
         a, b = 3 * i, 3 * i + 1
-        Q[a, a], Q[a, b], Q[b, a], Q[b, b], Q[b + 1, b + 1] = c, -s, s, c, 1.0
-        upper[a] = t >= theta_max[i] * (1.0 - 1e-12)
-        upper[b + 1] = x[b + 1] >= lmax[i]
-        lower[b + 1] = x[b + 1] <= lmin[i]
-    Jy = np.array(J).T @ Q  # (6, m)
-    A = Jy.T @ Jy
-    g = Jy.T @ np.array(r)
-    H = A + np.diag(lam * (np.diag(A) + 1e-12))
-    free = np.ones(m, dtype=bool)
-    for _ in range(3):
-        if free.all():
-            dy = np.linalg.solve(H, g)
-        else:
-            dy = np.zeros(m)
-            if free.any():
-                dy[free] = np.linalg.solve(H[np.ix_(free, free)], g[free])
-        blocked = (upper & (dy > 0)) | (lower & (dy < 0))
-        if not blocked.any():
-            break
-        free &= ~blocked
-    return (Q @ dy).tolist()
+        step[a] = c * dy[a] - s * dy[b]
+        step[b] = s * dy[a] + c * dy[b]
+    return step
 
 
 def _project_scalar(x: list[float], lim: tuple) -> list[float]:
@@ -470,6 +588,78 @@ def _project_scalar(x: list[float], lim: tuple) -> list[float]:
     return out
 
 
+def _lm_scalar(
+    xs: list[float],
+    Rt: tuple,
+    pt: tuple,
+    wv: tuple,
+    use_rot: bool,
+    lim: tuple,
+    tol: float,
+    tol_rot: float,
+    damping: float,
+    max_iter: int,
+) -> tuple[list[float], bool, int, tuple]:
+    """The iteration of :func:`_lm` for one target, on Python floats (same steps, same results).
+
+    Parameters
+    ----------
+    xs : list of 3n floats
+        Start (u, v, L); projected onto the limits first.
+    Rt, pt, wv :
+        Target rotation (row-major 9-tuple), position (m) and weights, as :func:`_evaluate_scalar`.
+    use_rot : bool
+        Whether the rotation error counts for convergence.
+    lim : tuple of 3 tuples of n floats
+        θmax (rad), Lmin, Lmax (m) per segment.
+    tol, tol_rot : float
+        Thresholds on the weighted position error (m) and weighted rotation error (rad times
+        the orientation scale, m).
+    damping : float
+        Initial λ.
+    max_iter : int
+
+    Returns
+    -------
+    x : list of 3n floats
+        Best (u, v, L) found.
+    converged : bool
+    iterations : int
+    e : 6-tuple
+        Unweighted error at x (m, rad), as :func:`_evaluate_scalar`.
+    """
+    xs = _project_scalar(xs, lim)
+    r, J, cost, e = _evaluate_scalar(xs, Rt, pt, wv)
+    lam, iters = float(damping), 0
+
+    def ok(r: list[float]) -> bool:
+        pos = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) <= tol
+        rot = math.sqrt(r[3] ** 2 + r[4] ** 2 + r[5] ** 2) <= tol_rot
+        return pos and (rot or not use_rot)
+
+    for _ in range(max_iter):
+        if ok(r):
+            break
+        iters += 1
+        step = _step_scalar(xs, J, r, lam, lim)
+        x_new = _project_scalar([a + b for a, b in zip(xs, step, strict=True)], lim)
+        r_new, J_new, cost_new, e_new = _evaluate_scalar(x_new, Rt, pt, wv)
+        if cost_new < cost:
+            xs, r, J, cost, e = x_new, r_new, J_new, cost_new, e_new
+            lam = max(lam / 3.0, 1e-12)
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    return xs, ok(r), iters, e
+
+
+def _scalar_weights(w: np.ndarray, scale: float) -> tuple[tuple, bool]:
+    """Weights on the 6 error components with rotation scaled to m, and whether rotation counts."""
+    wl = w.tolist()
+    return (*wl[:3], *(v * scale for v in wl[3:])), any(v > 0 for v in wl[3:])
+
+
 def _lm_one(
     x: np.ndarray,
     T_t: np.ndarray,
@@ -481,36 +671,125 @@ def _lm_one(
     damping: float,
     max_iter: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`_lm` for a batch of one, on Python floats (same iteration, same results)."""
-    wv = (*(float(v) for v in w[:3]), *(float(v) * scale for v in w[3:]))
-    use_rot = any(v > 0 for v in w[3:])
-    limf = tuple(tuple(float(v) for v in a) for a in lim)
-    Rt = tuple(float(v) for v in T_t[0, :3, :3].ravel())
-    pt = tuple(float(v) for v in T_t[0, :3, 3])
-    xs = _project_scalar([float(v) for v in x[0]], limf)
-    r, J, cost = _evaluate_scalar(xs, Rt, pt, wv)
-    lam, iters = float(damping), 0
+    """`_lm` for a batch of one (a restart in a batched solve), via :func:`_lm_scalar`."""
+    wv, use_rot = _scalar_weights(w, scale)
+    T = T_t[0].tolist()
+    Rt = (*T[0][:3], *T[1][:3], *T[2][:3])
+    pt = (T[0][3], T[1][3], T[2][3])
+    limf = tuple(tuple(a.tolist()) for a in lim)
+    args = (tol, tol_orientation * scale, damping, max_iter)
+    xs, ok, iters, _ = _lm_scalar(x[0].tolist(), Rt, pt, wv, use_rot, limf, *args)
+    return np.array([xs]), np.array([ok]), np.array([iters])
 
-    def ok(r: list[float]) -> bool:
-        pos = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) <= tol
-        rot = math.sqrt(r[3] ** 2 + r[4] ** 2 + r[5] ** 2) <= tol_orientation * scale
-        return pos and (rot or not use_rot)
 
-    for _ in range(max_iter):
-        if ok(r):
+def _uvl_scalar(q: list[float]) -> list[float]:
+    """:func:`controllers.soft.pcc.uvl_from_joints` of one joint vector, on Python floats."""
+    out = []
+    for i in range(0, len(q), 3):
+        a, t = q[i], q[i + 1]
+        out += (t * math.cos(a), t * math.sin(a), q[i + 2])
+    return out
+
+
+def _joints_scalar(x: list[float]) -> list[float]:
+    """:func:`controllers.soft.pcc.joints_from_uvl` of one (u, v, L) vector, on Python floats."""
+    out = []
+    for i in range(0, len(x), 3):
+        u, v = x[i], x[i + 1]
+        out += (math.atan2(v, u), math.hypot(u, v), x[i + 2])
+    return out
+
+
+def _heuristic_scalar(Rt: tuple, pt: tuple, lim: tuple) -> list[float]:
+    """:func:`heuristic_start` for one target (Rt row-major 9-tuple, pt in m), on Python floats."""
+    theta_max, lmin, lmax = lim
+    n = len(theta_max)
+    bend = math.acos(min(1.0, max(-1.0, Rt[8])))  # the tip's z axis is column 2 of Rt
+    alpha = math.atan2(Rt[5], Rt[2])
+    mid = [0.5 * (a + b) for a, b in zip(lmin, lmax, strict=True)]
+    chord = math.sqrt(pt[0] * pt[0] + pt[1] * pt[1] + pt[2] * pt[2])
+    half = 0.5 * bend
+    arc = chord / (math.sin(half) / half) if half > 1e-9 else chord
+    scale = arc / sum(mid)
+    q = []
+    for i in range(n):
+        q += (alpha, min(bend / n, theta_max[i]), min(max(scale * mid[i], lmin[i]), lmax[i]))
+    return q
+
+
+def _solve_one(
+    T_t: np.ndarray,
+    q_start: list[float] | None,
+    limits: JointLimits,
+    w: np.ndarray,
+    scale: float,
+    tol: float,
+    tol_orientation: float,
+    damping: float,
+    max_iter: int,
+    restarts: int,
+    seed: int,
+) -> tuple[list[float], bool, int, int, float, float, float]:
+    """:func:`solve_ik` for one target on Python floats: same start, iteration and restart rule.
+
+    A single call would otherwise spend most of its time in numpy's per-call overhead on tiny
+    arrays (≈1 µs per operation); the tests check that both paths give the same solutions.
+
+    Parameters
+    ----------
+    T_t : ndarray, shape (4, 4)
+        Target transform, m.
+    q_start : list of 3n floats, or None
+        First start (α, θ, L); None: :func:`heuristic_start` from the target.
+    limits, w, scale, tol, tol_orientation, damping, max_iter, restarts, seed :
+        As :func:`solve_ik` (w is the validated weights array).
+
+    Returns
+    -------
+    q : list of 3n floats
+        Best (α, θ, L) found.
+    converged : bool
+    iterations, starts : int
+    position_error, orientation_error, cost : float
+        m, rad and the weighted cost (m²) at q.
+    """
+    T = T_t.tolist()
+    Rt = (*T[0][:3], *T[1][:3], *T[2][:3])
+    pt = (T[0][3], T[1][3], T[2][3])
+    wv, use_rot = _scalar_weights(w, scale)
+    lim = (
+        tuple(limits.theta_max.tolist()),
+        tuple(limits.length_min.tolist()),
+        tuple(limits.length_max.tolist()),
+    )
+    args = (Rt, pt, wv, use_rot, lim, tol, tol_orientation * scale, damping, max_iter)
+
+    def cost(e: tuple) -> float:
+        w0, w1, w2, w3, w4, w5 = wv
+        return ((e[0] * w0) ** 2 + (e[1] * w1) ** 2 + (e[2] * w2) ** 2
+                + (e[3] * w3) ** 2 + (e[4] * w4) ** 2 + (e[5] * w5) ** 2)  # fmt: skip
+
+    if q_start is None:
+        q_start = _heuristic_scalar(Rt, pt, lim)
+    x, ok, iters, e = _lm_scalar(_uvl_scalar(q_start), *args)
+    starts = 1
+    rng = None  # made only when needed: creating a Generator costs ~7 µs
+    for _ in range(restarts):
+        if ok:
             break
-        iters += 1
-        step = _step_scalar(xs, J, r, lam, limf)
-        x_new = _project_scalar([a + b for a, b in zip(xs, step, strict=True)], limf)
-        r_new, J_new, cost_new = _evaluate_scalar(x_new, Rt, pt, wv)
-        if cost_new < cost:
-            xs, r, J, cost = x_new, r_new, J_new, cost_new
-            lam = max(lam / 3.0, 1e-12)
-        else:
-            lam *= 4.0
-            if lam > 1e8:
-                break
-    return np.array([xs]), np.array([ok(r)]), np.array([iters])
+        if rng is None:
+            rng = np.random.default_rng(seed)
+        q_r = _random_starts(rng, 1, limits)[0].tolist()
+        x_r, ok_r, it_r, e_r = _lm_scalar(_uvl_scalar(q_r), *args)
+        iters += it_r
+        starts += 1
+        # Keep the better of the old and the new solution (as the batched loop in solve_ik).
+        if ok_r or cost(e_r) < cost(e):
+            x, e = x_r, e_r
+        ok = ok_r
+    dp = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    rot = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+    return _joints_scalar(x), ok, iters, starts, dp, rot, cost(e)
 
 
 def solve_ik(
@@ -569,24 +848,44 @@ def solve_ik(
     else:
         T_t = transform_from_pose(check_pose(y_target, "y_target"))
     w = np.asarray(weights, dtype=float)
-    if w.shape != (6,) or np.any(w < 0) or not np.any(w > 0):
+    wl = w.tolist()  # the checks on floats: ~5 µs cheaper than numpy's on 6 numbers
+    if w.shape != (6,) or any(v < 0 for v in wl) or not any(v > 0 for v in wl):
         raise ValueError(f"weights must be 6 numbers ≥ 0, not all zero, got {weights!r}")
     if tol <= 0 or tol_orientation <= 0 or max_iter < 1 or restarts < 0:
         raise ValueError("tol and tol_orientation must be > 0, max_iter ≥ 1 and restarts ≥ 0")
     batch = T_t.shape[:-2]
     T_flat = T_t.reshape(-1, 4, 4)
     N = T_flat.shape[0]
-    if q0 is None:
-        q_start = heuristic_start(T_flat, limits)
-    else:
+    if q0 is not None:
         q0, n0 = check_joints(q0, "q0")
         if n0 != n:
             raise ValueError(f"q0 has {n0} segments, the limits {n}")
+    if N == 1:
+        # One target: everything on Python floats (see _solve_one), results as the batched path.
+        if q0 is None or q0.ndim == 1:
+            q1 = None if q0 is None else q0.tolist()
+        else:
+            q1 = np.broadcast_to(q0, (*batch, 3 * n)).reshape(3 * n).tolist()
+        q, ok1, it1, st1, dp1, rot1, cost1 = _solve_one(
+            T_flat[0], q1, limits, w, orientation_scale, tol, tol_orientation, damping,
+            max_iter, restarts, seed,
+        )  # fmt: skip
+        return IKResult(
+            q=np.array(q).reshape(*batch, 3 * n),
+            converged=np.array(ok1).reshape(batch),
+            residual=np.array(math.sqrt(cost1)).reshape(batch),
+            position_error=np.array(dp1).reshape(batch),
+            orientation_error=np.array(rot1).reshape(batch),
+            iterations=np.array(it1).reshape(batch),
+            starts=np.array(st1).reshape(batch),
+        )
+    if q0 is None:
+        q_start = heuristic_start(T_flat, limits)
+    else:
         q_start = np.broadcast_to(q0, (*batch, 3 * n)).reshape(N, 3 * n)
     lim = (limits.theta_max, limits.length_min, limits.length_max)
     args = (w, orientation_scale, lim, tol, tol_orientation, damping, max_iter)
-    lm = _lm_one if N == 1 else _lm
-    x, ok, iters = lm(uvl_from_joints(q_start), T_flat, *args)
+    x, ok, iters = _lm(uvl_from_joints(q_start), T_flat, *args)
     starts = np.ones(N, dtype=int)
     rng = np.random.default_rng(seed)
     for _ in range(restarts):

@@ -210,3 +210,144 @@ def test_rotation_vectors_match_scipy_including_half_turns():
         np.testing.assert_allclose(
             np.linalg.norm(out, axis=1), np.linalg.norm(rv, axis=1), atol=1e-7
         )
+
+
+def _marquardt_systems(rng, arm, count):
+    """Normal matrices H = JᵀJ + λ diag(JᵀJ + 1e-12) and g = Jᵀr of the IK at random states."""
+    from controllers.soft.ik import _evaluate_scalar
+
+    x = pcc.uvl_from_joints(_random_q(rng, count, arm.limits))
+    T = pcc.forward(pcc.joints_from_uvl(x + rng.normal(scale=0.05, size=x.shape)))
+    wv = (1.0, 1.0, 1.0, 0.3, 0.3, 0.3)
+    for xi, Ti, lam in zip(x, T, rng.choice([1e-12, 1e-6, 1e-3, 1.0, 1e3], count), strict=True):
+        Rt, pt = tuple(Ti[:3, :3].ravel()), tuple(Ti[:3, 3])
+        r, J, _, _ = _evaluate_scalar(xi.tolist(), Rt, pt, wv)
+        J = np.array(J).T  # (6, 3n)
+        A = J.T @ J
+        yield A + lam * np.diag(np.diag(A) + 1e-12), J.T @ np.array(r)
+
+
+def test_small_solve_matches_numpy_on_spd_systems_and_their_free_subsystems(arm):
+    from controllers.soft.ik import _solve_small
+
+    rng = np.random.default_rng(20)
+    for _ in range(200):  # well-conditioned SPD systems of every size the active set can leave
+        k = int(rng.integers(1, 7))
+        B = rng.normal(size=(k, k))
+        H, g = B @ B.T + 0.1 * np.eye(k), rng.normal(size=k)
+        np.testing.assert_allclose(_solve_small(H.tolist(), g.tolist()), np.linalg.solve(H, g),
+                                   rtol=1e-12, atol=1e-12)  # fmt: skip
+    # The IK's own systems (rank-5 JᵀJ, λ from 1e-12 up) and random free subsets of them.
+    for H, g in _marquardt_systems(rng, arm, 200):
+        free = np.flatnonzero(rng.random(6) < 0.7) if rng.random() < 0.5 else np.arange(6)
+        if free.size == 0:
+            continue
+        Hf, gf = H[np.ix_(free, free)], g[free]
+        want = np.linalg.solve(Hf, gf)
+        got = np.array(_solve_small(Hf.tolist(), gf.tolist()))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
+        np.testing.assert_allclose(Hf @ got, gf, rtol=0, atol=1e-9 * np.abs(gf).max())
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_small([[1.0, 2.0], [2.0, 4.0]], [1.0, 0.0])
+
+
+def test_scalar_step_matches_the_batched_step_also_on_the_limits(arm):
+    from controllers.soft.ik import _bounded_step, _evaluate_scalar, _step_scalar
+
+    rng = np.random.default_rng(21)
+    lim = arm.limits
+    limf = tuple(tuple(a.tolist()) for a in (lim.theta_max, lim.length_min, lim.length_max))
+    q = _random_q(rng, 300, lim)
+    q[:100, 1::3] = lim.theta_max  # fully bent: the θ limit blocks outward radial steps
+    q[50:150, 2] = lim.length_min[0]
+    q[100:200, 5] = lim.length_max[1]
+    x = pcc.uvl_from_joints(q)
+    T = pcc.forward(_random_q(rng, 300, lim))  # far targets: many steps push through a limit
+    wv = (1.0, 1.0, 1.0, 0.3, 0.3, 0.3)
+    for xi, Ti, lam in zip(x, T, rng.choice([1e-6, 1e-3, 1.0], 300), strict=True):
+        r, J, _, _ = _evaluate_scalar(xi.tolist(), tuple(Ti[:3, :3].ravel()), tuple(Ti[:3, 3]), wv)
+        one = _step_scalar(xi.tolist(), J, r, float(lam), limf)
+        batched = _bounded_step(
+            xi[None], np.array(J).T[None], np.array(r)[None], np.array([lam]),
+            (lim.theta_max, lim.length_min, lim.length_max),
+        )[0]  # fmt: skip
+        np.testing.assert_allclose(one, batched, rtol=0, atol=1e-9 * np.abs(batched).max())
+
+
+def test_scalar_kinematics_and_start_match_the_numpy_functions():
+    from controllers.soft.arm import JointLimits
+    from controllers.soft.ik import _geometric_scalar, _heuristic_scalar
+
+    rng = np.random.default_rng(22)
+    for n in (1, 2, 3):
+        limits = JointLimits(np.full(n, np.pi / 2), np.full(n, 0.1), np.full(n, 0.3))
+        q = np.empty((20, 3 * n))
+        q[:, 0::3] = rng.uniform(-np.pi, np.pi, (20, n))
+        q[:, 1::3] = rng.uniform(0.0, np.pi / 2, (20, n))
+        q[:, 2::3] = rng.uniform(0.1, 0.3, (20, n))
+        q[0, 1::3] = 0.0  # straight
+        q[1, 1::3] = 0.3  # on the series side of the threshold
+        x = pcc.uvl_from_joints(q)
+        T, J = geometric_jacobian_uvl(x)
+        for xi, Ti, Ji in zip(x, T, J, strict=True):
+            R, p, cols = _geometric_scalar(xi.tolist())
+            np.testing.assert_allclose(np.reshape(R, (3, 3)), Ti[:3, :3], atol=1e-15)
+            np.testing.assert_allclose(p, Ti[:3, 3], atol=1e-15)
+            np.testing.assert_allclose(np.array(cols).T, Ji, atol=1e-14)
+        lim = tuple(tuple(a.tolist()) for a in (limits.theta_max, limits.length_min,
+                                                 limits.length_max))  # fmt: skip
+        want = ik.heuristic_start(T, limits)
+        for Ti, wi in zip(T, want, strict=True):
+            got = _heuristic_scalar(tuple(Ti[:3, :3].ravel()), tuple(Ti[:3, 3]), lim)
+            np.testing.assert_allclose(got, wi, atol=1e-12)
+
+
+def test_one_target_per_call_equals_the_batched_solve_and_reaches_the_target(arm):
+    # As `softmag bench soft`: random targets within the limits, a fixed straight start (and the
+    # heuristic start). The two paths round differently, so q agrees to rounding (observed
+    # ≤ 3e-12 over 300 targets), not bit for bit; counts and flags agree exactly.
+    rng = np.random.default_rng(23)
+    q = _random_q(rng, 100, arm.limits)
+    T = pcc.forward(q)
+    start = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25])
+    for weights, q0 in (((1,) * 6, start), ((1,) * 6, None), ((1, 1, 1, 0, 0, 0), start)):
+        batched = ik.solve_ik(T, q0, arm.limits, weights)
+        assert batched.converged.all()
+        q_one = np.empty_like(q)
+        for i in range(100):
+            one = ik.solve_ik(T[i], q0, arm.limits, weights)
+            assert one.q.shape == (6,) and one.converged.shape == () and one.iterations.shape == ()
+            dq = one.q - batched.q[i]
+            dq[0::3] = (dq[0::3] + np.pi) % (2 * np.pi) - np.pi  # α is an angle
+            np.testing.assert_allclose(dq, 0.0, rtol=0, atol=1e-11)
+            assert one.converged and one.iterations == batched.iterations[i]
+            assert one.starts == batched.starts[i] == 1
+            np.testing.assert_allclose(one.residual, batched.residual[i], rtol=0, atol=1e-12)
+            q_one[i] = one.q
+        # Independent check with the FK: both reach the target (tol 1e-9 m on the position).
+        for q_ik in (batched.q, q_one):
+            T_ik = pcc.forward(q_ik)
+            assert np.max(np.linalg.norm(T_ik[:, :3, 3] - T[:, :3, 3], axis=1)) < 1e-9
+            if weights[3] > 0:
+                assert np.max(np.abs(T_ik[:, :3, :3] - T[:, :3, :3])) < 1e-8
+            assert np.all(q_ik[:, 1::3] >= 0)
+            assert np.all(q_ik[:, 1::3] <= arm.limits.theta_max + 1e-12)
+            assert np.all(q_ik[:, 2::3] >= arm.limits.length_min)
+            assert np.all(q_ik[:, 2::3] <= arm.limits.length_max)
+
+
+def test_one_target_restarts_as_a_batch_with_one_target_left(arm):
+    # An unreachable target restarts; in a batch whose other target converges at once, the
+    # batched loop draws the same single random start per restart as the one-target path.
+    far = pcc.forward(np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.25]))
+    far[2, 3] = 1.0  # beyond both bellows
+    easy = pcc.forward(np.array([0.2, 0.3, 0.3, -1.0, 0.4, 0.25]))
+    start = np.array([0.2, 0.3, 0.3, -1.0, 0.4, 0.25])
+    kw = {"weights": (1, 1, 1, 0, 0, 0), "restarts": 3, "max_iter": 8}
+    one = ik.solve_ik(far, start, arm.limits, **kw)
+    both = ik.solve_ik(np.stack([far, easy]), start, arm.limits, **kw)
+    assert not one.converged and not both.converged[0] and both.converged[1]
+    assert one.starts == both.starts[0] == 4 and one.iterations == both.iterations[0]
+    np.testing.assert_allclose(one.q, both.q[0], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(one.residual, both.residual[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(one.position_error, both.position_error[0], rtol=0, atol=1e-12)
