@@ -29,6 +29,9 @@ class RunRef(BaseModel):
 class ProcessOut(BaseModel):
     pid: int | None
     alive: bool
+    unusable: dict[str, str] | None = Field(
+        None, description="per channel (control, fast): why it no longer carries calls"
+    )
 
 
 class TwinProcessOut(ProcessOut):

@@ -33,8 +33,11 @@ stored with its outcome by the time the e-stop call returns, as in one process.
 Life cycle and faults: the child ignores SIGINT (the terminal's Ctrl-C reaches the whole process
 group; the server decides when rigs stop). When the server closes the control pipe — or dies, so
 the pipe reads EOF — the child stops the rig (runs end "stopped", actuators safe, devices closed)
-and exits. A child that dies or stops answering makes every call raise :class:`RigProcessError`;
-the rig's status then says so.
+and exits. A child that dies makes every call raise :class:`RigProcessError`; the rig's status
+then says so. A control call that gets no answer in ``call_timeout_s`` puts only the control
+channel out of use (commands get 503; a late reply can never be taken for another call's) — the
+e-stop still reaches the child on the fast channel. A fast call that gets no answer in
+:data:`FAST_TIMEOUT_S` kills the child (see there).
 """
 
 from __future__ import annotations
@@ -59,6 +62,10 @@ from server.store import RunStore
 # The child pushes its status this often, so API status reads cost the child nothing: request
 # load must not become work next to the loops (it would contend for their interpreter).
 STATUS_PERIOD_S = 0.1
+# Longest a fast-channel call (the e-stop's phases, safe, status) may take. A child that cannot
+# answer its e-stop within it is killed: the devices' own watchdogs (a twin: its pipe's end) then
+# stop the actuators, which is safer than a rig that may still be driving them.
+FAST_TIMEOUT_S = 3.0
 
 
 class RigProcessError(RuntimeError):
@@ -361,6 +368,8 @@ class RemoteRig:
         starting a closed-loop run computes in the child).
     start_timeout_s : float
         Longest the child may take to build its rig (field tables, a twin's own process).
+    fast_timeout_s : float
+        Longest a fast-channel call may take before the child is killed (:data:`FAST_TIMEOUT_S`).
     """
 
     def __init__(
@@ -372,6 +381,7 @@ class RemoteRig:
         *,
         call_timeout_s: float = 60.0,
         start_timeout_s: float = 180.0,
+        fast_timeout_s: float = FAST_TIMEOUT_S,
     ) -> None:
         self.name = kind
         self._settings = settings
@@ -379,6 +389,7 @@ class RemoteRig:
         self._events = events
         self.call_timeout_s = float(call_timeout_s)
         self.start_timeout_s = float(start_timeout_s)
+        self.fast_timeout_s = float(fast_timeout_s)
         self.state: LatestCell[dict[str, Any]] = LatestCell()
         self.loops: dict[str, RemoteLoop] = {}
         self.config = settings.config
@@ -391,7 +402,8 @@ class RemoteRig:
         self._conns: dict[str, Connection] = {}
         self._applied = 0  # up messages applied
         self._applied_cond = threading.Condition()
-        self._broken: str | None = None
+        self._broken: str | None = None  # the process: dead, or stopped
+        self._unusable: dict[str, str] = {}  # channel → why it no longer carries calls
         self._stopping = False  # set by terminate(): the pipes' end is then not a death
         self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
         self._status: dict[str, Any] | None = None  # pushed by the child, refreshed by commands
@@ -543,21 +555,29 @@ class RemoteRig:
         kwargs: dict[str, Any] | None = None,
     ) -> Any:
         conn = self._conns.get(channel)
-        with self._locks[channel]:
+        timeout = self.fast_timeout_s if channel == "fast" else self.call_timeout_s
+        lock = self._locks[channel]
+        if not lock.acquire(timeout=timeout):  # the call ahead of this one is still unanswered
+            raise RigProcessError(f"rig {self.name}: its {channel} channel is busy")
+        try:
             if conn is None or self._broken is not None:
                 raise RigProcessError(
                     f"rig {self.name}: its process is not running ({self._broken})"
                 )
+            if channel in self._unusable:
+                raise RigProcessError(f"rig {self.name}: {self._unusable[channel]}")
             try:
                 conn.send((op, path, args, kwargs or {}))
-                if not conn.poll(self.call_timeout_s):
-                    self._broken = f"no answer to {'.'.join(path)} in {self.call_timeout_s:g} s"
-                    self._events.emit("error", self.name, f"rig process {self.pid}: {self._broken}")
-                    raise RigProcessError(f"rig {self.name}: {self._broken}")
-                status, value, seq = conn.recv()
+                answered = conn.poll(timeout)
+                if answered:
+                    status, value, seq = conn.recv()
             except (OSError, EOFError) as exc:
-                self._broken = f"connection lost ({type(exc).__name__})"
+                self._broken = self._broken or f"connection lost ({type(exc).__name__})"
                 raise RigProcessError(f"rig {self.name}: {self._broken}") from exc
+            if not answered:
+                self._unanswered(channel, ".".join(path), timeout)
+        finally:
+            lock.release()
         with self._applied_cond:  # read-your-writes: the call's store/event effects are applied
             self._applied_cond.wait_for(
                 lambda: self._applied >= seq or self._broken is not None, timeout=10.0
@@ -565,6 +585,19 @@ class RemoteRig:
         if status == "error":
             raise value
         return value
+
+    def _unanswered(self, channel: str, what: str, timeout: float) -> None:
+        """A call got no answer: its channel is out of use (a late reply would be taken for the
+        next call's); on the fast channel the child is killed (see FAST_TIMEOUT_S)."""
+        why = f"no answer to {what} in {timeout:g} s on the {channel} channel"
+        if channel == "fast":
+            self._proc.kill()
+            why += "; its process was killed so that its devices' watchdogs stop the actuators"
+        else:
+            why += "; commands are refused, the e-stop still works (restart the server)"
+        self._unusable[channel] = why
+        self._events.emit("error", self.name, f"rig process {self.pid}: {why}")
+        raise RigProcessError(f"rig {self.name}: {why}")
 
     def __getattr__(self, name: str) -> Any:
         # Only reached for what this class does not define: the rig's own methods/attributes.
@@ -587,7 +620,7 @@ class RemoteRig:
             try:
                 return self._request(channel, "call", (name,), args, kwargs)
             finally:
-                if name not in READ_ONLY_METHODS and self._broken is None:
+                if name not in READ_ONLY_METHODS and self._reachable:
                     self.refresh_status()
 
         method.__name__ = name
@@ -597,6 +630,10 @@ class RemoteRig:
     @property
     def process_alive(self) -> bool:
         return self._proc.is_alive()
+
+    @property
+    def _reachable(self) -> bool:
+        return self._broken is None and "fast" not in self._unusable
 
     @property
     def latched(self) -> bool:
@@ -614,6 +651,8 @@ class RemoteRig:
         try:
             if self._broken is not None:
                 raise RigProcessError(f"rig {self.name}: {self._broken}")
+            if "fast" in self._unusable:
+                raise RigProcessError(f"rig {self.name}: {self._unusable['fast']}")
             status = self._status if self._status is not None else self.refresh_status()
             status = dict(status)
         except RigProcessError as exc:
@@ -629,6 +668,13 @@ class RemoteRig:
                 "process": {"pid": self.pid, "alive": self.process_alive},
             }
         status["process"] = {"pid": self.pid, "alive": self.process_alive}
+        if self._unusable:  # alive, but commands cannot reach it: a fault the console shows
+            status["process"]["unusable"] = dict(self._unusable)
+            status["faults"] = [
+                *status["faults"],
+                *({"loop": "process", "message": m, "t_unix_s": time.time()}
+                  for m in self._unusable.values()),
+            ]  # fmt: skip
         return status
 
     def start(self) -> None:

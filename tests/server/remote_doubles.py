@@ -26,6 +26,17 @@ class ProbeRig(CountingRig):
         self.events.emit("info", self.name, text, extra=1)
         return len(text)
 
+    jammed = False
+
+    def jam_safe(self) -> None:
+        """From now on the safe state hangs, like a device write that never returns."""
+        self.jammed = True
+
+    def safe(self) -> None:
+        while self.jammed:
+            time.sleep(0.05)
+        super().safe()
+
 
 def probe_rig(settings, store, events):
     return ProbeRig("probe", store, events, period_s=0.01)

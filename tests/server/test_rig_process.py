@@ -181,3 +181,45 @@ def test_the_api_answers_503_for_a_dead_rig_process_and_health_shows_it(tmp_path
         assert status["process"]["alive"] is False and status["faults"][0]["loop"] == "process"
         e = c.post("/api/estop", json={"reason": "rig died"}, headers=auth(VIEWER))
         assert e.status_code == 200 and "magnetic" in e.json()["errors"]  # reported, not a 500
+
+
+def test_a_control_call_that_times_out_leaves_the_estop_working(parts):
+    settings, store, events = parts
+    rig = RemoteRig(
+        "tests.server.remote_doubles:probe_rig", settings, store, events, call_timeout_s=0.3
+    ).wait_ready()
+    try:
+        rig.start()
+        with pytest.raises(RigProcessError, match=r"no answer to slow in 0\.3 s on the control"):
+            rig.slow(1.0)
+        # the child lives on: the control channel is out of use (its late reply must never be
+        # taken for another call's), the e-stop still reaches the rig on the fast channel
+        with pytest.raises(RigProcessError, match="commands are refused"):
+            rig.note("x")
+        assert rig.process_alive
+        rig.estop_now("test")
+        assert rig.estop_settle("test") is None
+        status = rig.status()
+        assert status["estop_latched"] and status["estop_safe"]
+        assert "control" in status["process"]["unusable"]
+        assert any("commands are refused" in f["message"] for f in status["faults"])
+        logged, _ = events.since(0)
+        assert any("on the control channel" in e["message"] for e in logged)
+    finally:
+        rig.stop()
+
+
+def test_a_child_that_cannot_answer_its_estop_is_killed(parts):
+    settings, store, events = parts
+    rig = RemoteRig(
+        "tests.server.remote_doubles:probe_rig", settings, store, events, fast_timeout_s=0.5
+    ).wait_ready()
+    rig.start()
+    rig.jam_safe()  # its safe state now hangs (a device write that never returns)
+    t0 = time.monotonic()
+    with pytest.raises(RigProcessError, match="was killed"):
+        rig.estop_now("test")
+    assert time.monotonic() - t0 < 5.0  # the fast timeout, not the 60 s control timeout
+    _wait(lambda: not rig.process_alive)
+    assert not rig.process_alive
+    rig.stop()
