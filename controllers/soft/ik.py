@@ -372,13 +372,17 @@ def _omega(dR: tuple, R: tuple) -> tuple:
     return (0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01))
 
 
-def _geometric_scalar(x: list[float]) -> tuple[tuple, tuple, list[tuple]]:
-    """Tip R, p and the 3n geometric Jacobian columns (6-tuples), as geometric_jacobian_uvl.
+def _geometric_scalar(
+    x: list[float], wv: tuple = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+) -> tuple[tuple, tuple, list[list[float]]]:
+    """Tip R, p and the 3n geometric Jacobian columns, as geometric_jacobian_uvl.
 
     Parameters
     ----------
     x : list of 3n floats
         (u, v, L) per segment, rad, rad, m.
+    wv : 6 floats
+        Weights on the Jacobian's rows, applied here rather than in a second pass over it.
 
     Returns
     -------
@@ -386,8 +390,8 @@ def _geometric_scalar(x: list[float]) -> tuple[tuple, tuple, list[tuple]]:
         Tip rotation, row-major.
     p : 3-tuple
         Tip position, m.
-    cols : list of 3n 6-tuples
-        Column j: ∂p/∂x_j, then the base-frame angular velocity ω per unit of x_j.
+    cols : list of 3n lists of 6 floats
+        Column j: ∂p/∂x_j, then the base-frame angular velocity ω per unit of x_j, times wv.
     """
     n = len(x) // 3
     segs = [_seg_scalar(x[3 * i], x[3 * i + 1], x[3 * i + 2]) for i in range(n)]
@@ -397,19 +401,23 @@ def _geometric_scalar(x: list[float]) -> tuple[tuple, tuple, list[tuple]]:
         q = _mv(segs[i][0], tip[i + 1])
         p = segs[i][1]
         tip[i] = (p[0] + q[0], p[1] + q[1], p[2] + q[2])
-    cols: list[tuple] = []
+    w0, w1, w2, w3, w4, w5 = wv
+    cols: list[list[float]] = []
     P = None  # rotation of the frame before segment i; None for the base, to skip products by I
     for i, (Ri, _, dRu, dpu, dRv, dpv, dpL) in enumerate(segs):
         s0, s1, s2 = tip[i + 1] if i + 1 < n else (0.0, 0.0, 0.0)
         for dR, dp in ((dRu, dpu), (dRv, dpv)):
-            lin = (
+            a = (
                 dR[0] * s0 + dR[1] * s1 + dR[2] * s2 + dp[0],
                 dR[3] * s0 + dR[4] * s1 + dR[5] * s2 + dp[1],
                 dR[6] * s0 + dR[7] * s1 + dR[8] * s2 + dp[2],
             )  # ∂p/∂x = dR s + dp, in the frame before the segment
-            ang = _omega(dR, Ri)
-            cols.append(lin + ang if P is None else _mv(P, lin) + _mv(P, ang))
-        cols.append((*(dpL if P is None else _mv(P, dpL)), 0.0, 0.0, 0.0))
+            b = _omega(dR, Ri)
+            if P is not None:
+                a, b = _mv(P, a), _mv(P, b)
+            cols.append([a[0] * w0, a[1] * w1, a[2] * w2, b[0] * w3, b[1] * w4, b[2] * w5])
+        a = dpL if P is None else _mv(P, dpL)
+        cols.append([a[0] * w0, a[1] * w1, a[2] * w2, 0.0, 0.0, 0.0])
         P = Ri if P is None else _mm(P, Ri)
     return P, tip[0], cols
 
@@ -454,11 +462,10 @@ def _evaluate_scalar(x: list[float], Rt: tuple, pt: tuple, wv: tuple) -> tuple:
     e : 6-tuple
         Unweighted error: position (m) and rotation vector of Rt Rᵀ (rad).
     """
-    R, p, cols = _geometric_scalar(x)
+    R, p, J = _geometric_scalar(x, wv)
     e = (pt[0] - p[0], pt[1] - p[1], pt[2] - p[2], *_rotvec_scalar(Rt, R))
     w0, w1, w2, w3, w4, w5 = wv
     r = [e[0] * w0, e[1] * w1, e[2] * w2, e[3] * w3, e[4] * w4, e[5] * w5]
-    J = [[c[0] * w0, c[1] * w1, c[2] * w2, c[3] * w3, c[4] * w4, c[5] * w5] for c in cols]
     cost = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3] + r[4] * r[4] + r[5] * r[5]
     return r, J, cost, e
 
@@ -576,15 +583,16 @@ def _step_scalar(x: list[float], J: list, r: list, lam: float, lim: tuple) -> li
     return step
 
 
-def _project_scalar(x: list[float], lim: tuple) -> list[float]:
+def _project_scalar(x: list[float], lim: tuple, step: list[float] | None = None) -> list[float]:
+    """x (+ step), (u, v, L) per segment, projected onto the limits (as :func:`_project`)."""
     theta_max, lmin, lmax = lim
-    out = list(x)
+    out = list(x) if step is None else [a + b for a, b in zip(x, step, strict=True)]
     for i in range(len(x) // 3):
-        u, v = x[3 * i], x[3 * i + 1]
+        u, v = out[3 * i], out[3 * i + 1]
         t = math.hypot(u, v)
         if t > theta_max[i]:
             out[3 * i], out[3 * i + 1] = u * theta_max[i] / t, v * theta_max[i] / t
-        out[3 * i + 2] = min(max(x[3 * i + 2], lmin[i]), lmax[i])
+        out[3 * i + 2] = min(max(out[3 * i + 2], lmin[i]), lmax[i])
     return out
 
 
@@ -633,8 +641,8 @@ def _lm_scalar(
     lam, iters = float(damping), 0
 
     def ok(r: list[float]) -> bool:
-        pos = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) <= tol
-        rot = math.sqrt(r[3] ** 2 + r[4] ** 2 + r[5] ** 2) <= tol_rot
+        pos = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) <= tol
+        rot = math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]) <= tol_rot
         return pos and (rot or not use_rot)
 
     for _ in range(max_iter):
@@ -642,7 +650,7 @@ def _lm_scalar(
             break
         iters += 1
         step = _step_scalar(xs, J, r, lam, lim)
-        x_new = _project_scalar([a + b for a, b in zip(xs, step, strict=True)], lim)
+        x_new = _project_scalar(xs, lim, step)
         r_new, J_new, cost_new, e_new = _evaluate_scalar(x_new, Rt, pt, wv)
         if cost_new < cost:
             xs, r, J, cost, e = x_new, r_new, J_new, cost_new, e_new
