@@ -141,6 +141,9 @@ class LoopStats:
         The thread's scheduling niceness asked for, and why it could not be set.
     rt_priority, rt_error : int or None, str or None
         The real-time (SCHED_FIFO) priority asked for, and why it could not be set.
+    idle_errors, idle_error : int, str or None
+        How often the safe-state (idle) cycle failed while held or faulted, and its last error:
+        the actuators may not be in their safe state.
     """
 
     name: str
@@ -162,6 +165,8 @@ class LoopStats:
     nice_error: str | None = None
     rt_priority: int | None = None
     rt_error: str | None = None
+    idle_errors: int = 0
+    idle_error: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -256,6 +261,7 @@ class LoopThread:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._fault_listeners: list[Callable[[str, str], None]] = []
+        self._idle_error_listeners: list[Callable[[str, str], None]] = []
         self._idle_errors = 0
         self._last_idle_error: str | None = None
         if nice is not None and not -20 <= int(nice) <= 19:
@@ -301,6 +307,11 @@ class LoopThread:
     def add_fault_listener(self, listener: Callable[[str, str], None]) -> None:
         """``listener(loop_name, message)`` is called on the loop thread after each fault."""
         self._fault_listeners.append(listener)
+
+    def add_idle_error_listener(self, listener: Callable[[str, str], None]) -> None:
+        """``listener(loop_name, message)`` is called on the loop thread when the safe-state
+        (idle) cycle fails: the first time, whenever its message changes, and every 100th."""
+        self._idle_error_listeners.append(listener)
 
     @property
     def alive(self) -> bool:
@@ -382,9 +393,17 @@ class LoopThread:
                 else:
                     # The safe-state cycle failed too (e.g. the device that faulted is gone):
                     # keep the first fault, note this one, never spin or flood the listeners.
+                    message = f"{type(exc).__name__}: {exc}"
                     with self._lock:
                         self._idle_errors += 1
-                        self._last_idle_error = f"{type(exc).__name__}: {exc}"
+                        tell = message != self._last_idle_error or self._idle_errors % 100 == 1
+                        self._last_idle_error = message
+                    if tell:
+                        for listener in list(self._idle_error_listeners):
+                            try:
+                                listener(self.name, message)
+                            except Exception:
+                                pass
                     if self._on_fault is not None:
                         try:
                             self._on_fault(exc)
@@ -447,6 +466,8 @@ class LoopThread:
                 fault=self._fault,
                 nice_error=self.nice_error,
                 rt_error=self.rt_error,
+                idle_errors=self._idle_errors,
+                idle_error=self._last_idle_error,
             )
         stats = self._compute_stats()
         self._stats_cache = (time.monotonic(), stats)
@@ -502,6 +523,8 @@ class LoopThread:
             nice_error=self.nice_error,
             rt_priority=self.rt_priority if self._realtime else None,
             rt_error=self.rt_error,
+            idle_errors=self._idle_errors,
+            idle_error=self._last_idle_error,
         )
 
     def reset_stats(self) -> None:

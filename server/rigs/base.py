@@ -28,6 +28,10 @@ from server.store import RunStore
 # Loop statistics in a status answer may be this old: computing them costs ~0.5 ms per loop, and
 # the console and scripts may poll status many times a second.
 STATUS_STATS_MAX_AGE_S = 0.2
+# How long the e-stop's second phase waits for a loop's mid-flight cycle to end before it
+# confirms the safe state; and how long a later confirmation waits for a cycle blocked longer.
+SETTLE_WAIT_S = 0.5
+CONFIRM_WAIT_S = 60.0
 
 
 class RigBusy(ValueError):
@@ -74,6 +78,10 @@ class Rig(abc.ABC):
         self.loops: dict[str, LoopThread] = {}
         self._run: ActiveRun | None = None
         self._run_lock = threading.RLock()
+        # Held by the e-stop's latch, its reset, clearing faults and opening a run, so none of
+        # them can interleave with another (e.g. a run opened just after an e-stop latched).
+        self._safety_lock = threading.RLock()
+        self._safe_failed = False  # a safe-state command failed since the last e-stop
         self._latched = False
         self._safe_confirmed = False
         self._estop_reason: str | None = None
@@ -94,6 +102,7 @@ class Rig(abc.ABC):
     def add_loop(self, loop: LoopThread, *, publishes_state: bool = True) -> LoopThread:
         """Own ``loop``; with ``publishes_state`` its cycle outputs are the rig's live state."""
         loop.add_fault_listener(self._on_loop_fault)
+        loop.add_idle_error_listener(self._on_idle_error)
         if publishes_state:
             loop.snapshots = self.state
         self.loops[loop.name] = loop
@@ -139,33 +148,78 @@ class Rig(abc.ABC):
 
     def estop_now(self, reason: str) -> None:
         """First phase, immediate: latch, hold the loops, actuators safe."""
-        self._latched = True
-        self._safe_confirmed = False
-        self._estop_reason = reason
-        for loop in self.loops.values():
-            loop.hold()
+        with self._safety_lock:
+            self._latched = True
+            self._safe_confirmed = False
+            self._safe_failed = False
+            self._estop_reason = reason
+            for loop in self.loops.values():
+                loop.hold()
         self.safe()
 
     def estop_settle(self, reason: str) -> int | None:
         """Second phase: end the run as "estop"; once any cycle that was mid-flight when the
         hold came has ended (it may have commanded once more; its idle successors re-assert the
-        safe state every period), make the actuators safe again."""
+        safe state every period), make the actuators safe again and confirm it.
+
+        A loop still inside that cycle after :data:`SETTLE_WAIT_S` (blocked on its input, e.g. a
+        camera read) is confirmed later, by a thread that waits for it to end; until then
+        :attr:`safe_confirmed` stays False and the e-stop reports "engaging".
+        """
         ended = self.close_run("estop", {"reason": reason})
-        for loop in self.loops.values():
-            loop.wait_cycles(1, timeout=0.5)
+        late = [loop for loop in self.loops.values() if not loop.wait_cycles(1, SETTLE_WAIT_S)]
         self.safe()
-        self._safe_confirmed = True
+        if not late:
+            self._safe_confirmed = not self._safe_failed
+        else:
+            names = ", ".join(loop.name for loop in late)
+            self.events.emit(
+                "warning",
+                self.name,
+                f"e-stop: loop {names} still in a cycle begun before it (blocked on its input?); "
+                "the safe state is confirmed once that cycle ends",
+            )
+            threading.Thread(
+                target=self._confirm_after, args=(late,), name=f"{self.name}-confirm", daemon=True
+            ).start()
         return ended
+
+    def _confirm_after(self, late: list[LoopThread]) -> None:
+        for loop in late:
+            if not loop.wait_cycles(1, timeout=CONFIRM_WAIT_S):
+                self.events.emit(
+                    "error",
+                    self.name,
+                    f"e-stop: loop {loop.name} has not finished its cycle in {CONFIRM_WAIT_S:g} s; "
+                    "the safe state is not confirmed",
+                )
+                return
+        with self._safety_lock:
+            if not self._latched:
+                return  # reset meanwhile
+            self.safe()
+            self._safe_confirmed = not self._safe_failed
+        if self._safe_confirmed:
+            self.events.emit("info", self.name, "e-stop: safe state confirmed")
+
+    def _on_idle_error(self, loop_name: str, message: str) -> None:
+        # The safe-state cycle failed: the actuators may not be safe, whatever was confirmed
+        # (until the next e-stop: a safe state that failed once is not trusted again silently).
+        self._safe_failed = True
+        self._safe_confirmed = False
+        what = f"loop {loop_name}: the safe state could not be commanded: {message}"
+        self.events.emit("error", self.name, what)
 
     def reset_estop(self) -> None:
         """Unlatch: loops resume from a clean state (no run is resumed)."""
-        self.on_reset()
-        self._latched = False
-        self._safe_confirmed = False
-        self._estop_reason = None
-        for loop in self.loops.values():
-            if not loop.faulted:
-                loop.release()
+        with self._safety_lock:
+            self.on_reset()
+            self._latched = False
+            self._safe_confirmed = False
+            self._estop_reason = None
+            for loop in self.loops.values():
+                if not loop.faulted:
+                    loop.release()
 
     def on_reset(self) -> None:  # noqa: B027 (an optional hook, empty by default)
         """Rig hook before the loops resume after an e-stop (e.g. clear set-points, PID state)."""
@@ -180,13 +234,14 @@ class Rig(abc.ABC):
 
     def clear_faults(self) -> None:
         """Resume faulted loops (after the cause was dealt with); not while e-stop is latched."""
-        if self._latched:
-            raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
-        self.on_reset()
-        for loop in self.loops.values():
-            loop.clear_fault()
-            loop.release()
-        self._faults.clear()
+        with self._safety_lock:  # an e-stop cannot land between the check and the release
+            if self._latched:
+                raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
+            self.on_reset()
+            for loop in self.loops.values():
+                loop.clear_fault()
+                loop.release()
+            self._faults.clear()
 
     def _on_loop_fault(self, loop_name: str, message: str) -> None:
         # On the loop thread, right after LoopThread called safe() through on_fault.
@@ -217,8 +272,12 @@ class Rig(abc.ABC):
         params: dict,
         columns: list[str],
     ) -> int:
-        """Register a run with the store; RigBusy if one is already recording."""
-        with self._run_lock:
+        """Register a run with the store; RigBusy if one is already recording or the e-stop
+        latched since the caller's :meth:`require_ready` (the check and the run are atomic
+        with respect to :meth:`estop_now`)."""
+        with self._safety_lock, self._run_lock:
+            if self._latched:
+                raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
             if self._run is not None:
                 raise RigBusy(
                     f"run {self._run.id} is in progress on rig '{self.name}'; stop it first"

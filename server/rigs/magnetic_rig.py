@@ -14,6 +14,7 @@ still streams.
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 from collections.abc import Mapping
@@ -44,6 +45,24 @@ def _pose_mm_deg(p: np.ndarray) -> dict[str, float | None] | None:
         "y_mm": float(p[1] * 1e3),
         "heading_deg": float(np.degrees(p[2])),
     }
+
+
+class LatchGate:
+    """The coil drivers as the control loop sees them: while ``rig`` is latched, any duty
+    command becomes all channels at zero (every other call passes through)."""
+
+    def __init__(self, drivers: Any, rig: Rig) -> None:
+        self._drivers = drivers
+        self._rig = rig
+
+    def set_duties(self, duties: np.ndarray) -> None:
+        if self._rig.latched:
+            self._drivers.stop()
+        else:
+            self._drivers.set_duties(duties)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._drivers, name)
 
 
 class MagneticRig(Rig):
@@ -84,6 +103,10 @@ class MagneticRig(Rig):
 
         if default_model not in models:
             raise ValueError(f"default model {default_model!r} is not among {models}")
+        # The loop drives the coils through the latch gate: the e-stop is enforced in the
+        # actuator path itself, so a cycle still blocked on its camera when the e-stop came
+        # cannot energise the coils after the safe state was confirmed.
+        devices = dataclasses.replace(devices, drivers=LatchGate(devices.drivers, self))
         self.devices = devices
         self.config = config
         self.limits = path_limits(config)

@@ -4,11 +4,13 @@ reset that fails on one rig says so and leaves the station latched while any rig
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
 from server.estop import EStop
 from server.events import EventLog
+from server.rigs.base import RigBusy
 from server.store import RunStore
 from tests.server.rig_double import CountingRig
 
@@ -79,3 +81,111 @@ def test_a_reset_that_fails_on_one_rig_is_reported_and_the_station_stays_latched
     finally:
         for rig in rigs.values():
             rig.stop()
+
+
+class BlockingInputRig(CountingRig):
+    """Its cycle can be made to block on its input (a camera read that does not return), and to
+    energise when that read finally returns, as a cycle begun before the e-stop would."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.input_ready = threading.Event()
+        self.input_ready.set()
+
+    def _cycle(self):
+        self.input_ready.wait()
+        return super()._cycle()
+
+
+class FailingSafeRig(CountingRig):
+    """Its safe state fails once held (the device that should be zeroed stops answering)."""
+
+    def _idle(self):
+        raise OSError("RoboClaw 0x80: no ACK to command 34")
+
+
+def test_a_cycle_blocked_on_its_input_delays_the_confirmation_not_the_latch(store):
+    events = EventLog(100)
+    rig = BlockingInputRig("cam", store, events)
+    rig.start()
+    try:
+        assert rig.loops["cam.main"].wait_cycles(3)
+        rig.input_ready.clear()  # the next read blocks
+        time.sleep(0.05)
+        rig.estop_now("test")
+        rig.estop_settle("test")
+        assert rig.latched and not rig.safe_confirmed  # not confirmed: a cycle is in flight
+        logged, _ = events.since(0)
+        assert any("still in a cycle begun before it" in e["message"] for e in logged)
+        rig.input_ready.set()  # the read returns; that cycle commands once more, then it idles
+        deadline = time.monotonic() + 5
+        while not rig.safe_confirmed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rig.safe_confirmed and not rig.energised  # made safe after that last cycle
+        logged, _ = events.since(0)
+        assert logged[-1]["message"] == "e-stop: safe state confirmed"
+    finally:
+        rig.input_ready.set()
+        rig.stop()
+
+
+def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
+    events = EventLog(100)
+    rig = FailingSafeRig("coils", store, events)
+    rig.start()
+    try:
+        rig.estop("test")
+        loop = rig.loops["coils.main"]
+        deadline = time.monotonic() + 5
+        while loop.stats().idle_errors == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        st = loop.stats()
+        assert st.idle_errors >= 1
+        assert st.idle_error == "OSError: RoboClaw 0x80: no ACK to command 34"
+        assert not rig.safe_confirmed
+        logged, _ = events.since(0)
+        errors = [e for e in logged if "could not be commanded" in e["message"]]
+        assert len(errors) == 1 and "no ACK" in errors[0]["message"]  # once, not every cycle
+    finally:
+        rig.stop()
+
+
+def test_no_run_opens_once_the_estop_latched_even_after_a_ready_check(store):
+    events = EventLog(100)
+    rig = CountingRig("r", store, events)
+    rig.start()
+    try:
+        rig.require_ready()  # a command checked the rig ...
+        rig.estop_now("test")  # ... and the e-stop landed before it opened its run
+        with pytest.raises(RigBusy, match="e-stop is latched"):
+            rig.begin_run()
+        assert rig.active_run is None
+    finally:
+        rig.stop()
+
+
+def test_the_latch_gate_zeroes_any_duty_command_while_latched():
+    from server.rigs.magnetic_rig import LatchGate
+
+    class Drivers:
+        n_channels = 4
+
+        def __init__(self):
+            self.calls = []
+
+        def set_duties(self, duties):
+            self.calls.append(("set", list(duties)))
+
+        def stop(self):
+            self.calls.append(("stop",))
+
+    class Latch:
+        latched = False
+
+    drivers, latch = Drivers(), Latch()
+    gate = LatchGate(drivers, latch)
+    gate.set_duties([1, 2, 3, 4])
+    latch.latched = True
+    gate.set_duties([1, 2, 3, 4])  # a late cycle's command after the e-stop
+    assert drivers.calls == [("set", [1, 2, 3, 4]), ("stop",)]
+    assert gate.n_channels == 4  # everything else passes through
