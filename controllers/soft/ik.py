@@ -314,7 +314,13 @@ def _poly(t2: float, c: tuple[float, ...]) -> float:
 
 
 def _seg_scalar(u: float, v: float, L: float) -> tuple:
-    """Segment R (row-major 9-tuple), p, and ∂(R, p)/∂u, ∂/∂v, ∂p/∂L (see pcc docstring)."""
+    """Segment R (row-major 9-tuple), p, ∂(R, p)/∂u, ∂/∂v, ∂p/∂L (see pcc docstring), and ω_u, ω_v.
+
+    ω_u, ω_v are the angular velocities per unit of u, v in the segment's base frame, the vee of
+    (∂R/∂u) Rᵀ and (∂R/∂v) Rᵀ. R = exp([w]×) with w = (−v, u, 0), so ω = J_l(w) ∂w/∂u with the
+    left Jacobian J_l(w) = I + G [w]× + K [w]×², K = (1 − S)/θ² = G + S'(θ)/θ (no new series):
+    closed forms that replace two 3 × 3 products per coordinate.
+    """
     t2 = u * u + v * v
     t = math.sqrt(t2)
     c = math.cos(t)
@@ -340,7 +346,11 @@ def _seg_scalar(u: float, v: float, L: float) -> tuple:
     dRv = (-u * u * dGv, b, u * dSv, b, -2.0 * v * G - v * v * dGv, S + v * dSv,
            -u * dSv, -(S + v * dSv), -v * S)  # fmt: skip
     dpv = (L * u * dGv, L * (G + v * dGv), L * dSv)
-    return R, p, dRu, dpu, dRv, dpv, (u * G, v * G, S)
+    K = G + Sd
+    Kuv = K * u * v
+    om_u = (-Kuv, 1.0 - K * v * v, -G * v)
+    om_v = (K * u * u - 1.0, Kuv, G * u)
+    return R, p, dRu, dpu, dRv, dpv, (u * G, v * G, S), om_u, om_v
 
 
 def _mm(A: tuple, B: tuple) -> tuple:
@@ -359,17 +369,6 @@ def _mv(A: tuple, x: tuple) -> tuple:
         A[3] * x[0] + A[4] * x[1] + A[5] * x[2],
         A[6] * x[0] + A[7] * x[1] + A[8] * x[2],
     )
-
-
-def _omega(dR: tuple, R: tuple) -> tuple:
-    """vee of the skew part of dR Rᵀ."""
-    w21 = dR[6] * R[3] + dR[7] * R[4] + dR[8] * R[5]
-    w12 = dR[3] * R[6] + dR[4] * R[7] + dR[5] * R[8]
-    w02 = dR[0] * R[6] + dR[1] * R[7] + dR[2] * R[8]
-    w20 = dR[6] * R[0] + dR[7] * R[1] + dR[8] * R[2]
-    w10 = dR[3] * R[0] + dR[4] * R[1] + dR[5] * R[2]
-    w01 = dR[0] * R[3] + dR[1] * R[4] + dR[2] * R[5]
-    return (0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01))
 
 
 def _geometric_scalar(
@@ -404,15 +403,14 @@ def _geometric_scalar(
     w0, w1, w2, w3, w4, w5 = wv
     cols: list[list[float]] = []
     P = None  # rotation of the frame before segment i; None for the base, to skip products by I
-    for i, (Ri, _, dRu, dpu, dRv, dpv, dpL) in enumerate(segs):
+    for i, (Ri, _, dRu, dpu, dRv, dpv, dpL, om_u, om_v) in enumerate(segs):
         s0, s1, s2 = tip[i + 1] if i + 1 < n else (0.0, 0.0, 0.0)
-        for dR, dp in ((dRu, dpu), (dRv, dpv)):
+        for dR, dp, b in ((dRu, dpu, om_u), (dRv, dpv, om_v)):
             a = (
                 dR[0] * s0 + dR[1] * s1 + dR[2] * s2 + dp[0],
                 dR[3] * s0 + dR[4] * s1 + dR[5] * s2 + dp[1],
                 dR[6] * s0 + dR[7] * s1 + dR[8] * s2 + dp[2],
             )  # ∂p/∂x = dR s + dp, in the frame before the segment
-            b = _omega(dR, Ri)
             if P is not None:
                 a, b = _mv(P, a), _mv(P, b)
             cols.append([a[0] * w0, a[1] * w1, a[2] * w2, b[0] * w3, b[1] * w4, b[2] * w5])
