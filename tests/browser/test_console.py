@@ -74,6 +74,32 @@ def test_overview_shows_each_rigs_process_and_loop_scheduling(console, server):
             expect(panel.locator("tr", has_text=loop["name"])).to_contain_text(sched)
 
 
+def test_a_rigs_faults_show_with_a_button_that_clears_them(console, server):
+    page = console.page
+    console.goto("overview")
+    fault = {"loop": "magnetic.control", "message": "5 consecutive frames without the needle",
+             "t_unix_s": time.time()}  # fmt: skip
+
+    def with_a_fault(route):  # the real health, as a faulted rig would report it
+        health = route.fetch().json()
+        health["rigs"]["magnetic"]["faults"] = [fault]
+        route.fulfill(json=health)
+
+    page.route("**/api/health", with_a_fault)
+    try:
+        panel = page.locator("#ov-magnetic")
+        expect(panel).to_contain_text("without the needle")
+        expect(panel.locator("[data-rig-state]")).to_have_text("FAULT")
+        with page.expect_request("**/api/magnetic/faults/clear") as sent:
+            panel.locator("#clear-faults-magnetic").click()
+        assert sent.value.method == "POST" and sent.value.headers.get("x-softmag-lease")
+        assert sent.value.response().status == 200
+        expect(page.locator("#toasts")).to_contain_text("magnetic: faults cleared")
+    finally:
+        page.unroute("**/api/health")
+    expect(page.locator("#ov-magnetic [data-rig-state]")).to_have_text("ready")
+
+
 def test_drawn_path_runs_with_the_fea_model(console, server):
     page = console.page
     console.goto("magnetic")

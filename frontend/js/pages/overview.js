@@ -1,7 +1,7 @@
 // Overview: both rigs' status (mode, loops, faults, run, lease), the station, the event log.
 
 import * as api from "../api.js";
-import { clear, fmt, fmtClock, h, say } from "../ui.js";
+import { clear, fmt, fmtClock, h, say, toast } from "../ui.js";
 import { jobsTable } from "./jobs.js";
 
 function loopTable(loops) {
@@ -16,8 +16,9 @@ function loopTable(loops) {
       h("td", { class: l.rt_priority ? "" : "warn-text",
         title: l.rt_error || l.nice_error || "real-time: a waking loop takes a core at once" },
         l.rt_priority ? `FIFO ${l.rt_priority}` : `nice ${l.nice ?? 0}`),
-      h("td", { class: l.state === "fault" ? "bad-text" : l.state === "held" ? "warn-text" : "ok-text" },
-        l.state, l.fault ? ` — ${l.fault}` : ""),
+      h("td", { class: l.state === "fault" || l.idle_errors ? "bad-text" : l.state === "held" ? "warn-text" : "ok-text" },
+        l.state, l.fault ? ` — ${l.fault}` : "",
+        l.idle_errors ? ` — safe state failing (${l.idle_errors}×): ${l.idle_error}` : ""),
     ));
   return h("div", { style: "overflow-x:auto" }, h("table", {},
     h("thead", {}, h("tr", {},
@@ -38,7 +39,21 @@ function processText(st) {
   return `${rig} · ${twin}`;
 }
 
-function rigPanel(name, title, st, lease) {
+// Clearing faults resumes a rig's loops (server: not while its e-stop is latched); it needs the
+// rig's lease, which the console takes if it is free.
+async function clearFaults(name, button) {
+  button.disabled = true;
+  try {
+    await api.command(name, "POST", `/${name}/faults/clear`, {});
+    toast(`${name}: faults cleared`, "info", 3000);
+  } catch (err) {
+    toast(`${name}: ${err.detail || err.message}`);
+  } finally {
+    button.disabled = false;
+  }
+}
+
+function rigPanel(name, title, st, lease, role) {
   if (!st) {
     return h("section", { class: "panel", id: `ov-${name}` }, h("h2", {}, title),
       h("p", { class: "hint" }, "Not running in this server (mode 'off' in [server.rigs])."));
@@ -60,7 +75,13 @@ function rigPanel(name, title, st, lease) {
     h("h3", { style: "margin-top:10px" }, "Loops"),
     loopTable(st.loops),
     st.faults.length
-      ? h("div", {}, h("h3", { style: "margin-top:10px" }, "Faults"),
+      ? h("div", {},
+        h("div", { class: "row", style: "margin-top:10px" }, h("h3", {}, "Faults"), h("span", { class: "spacer" }),
+          role === "operator" && !st.estop_latched
+            ? h("button", { type: "button", id: `clear-faults-${name}`,
+              title: "resume the loops once the cause is fixed (takes the rig's lease)",
+              onclick: (ev) => clearFaults(name, ev.currentTarget) }, "Clear faults")
+            : null),
         h("div", { class: "log" }, st.faults.slice(-10).map((f) =>
           h("div", { class: "error" }, h("time", {}, fmtClock(f.t_unix_s)), `${f.loop}: ${f.message}`))))
       : null,
@@ -93,8 +114,8 @@ export function page(app) {
 
   function render(health) {
     clear(rigsBox).append(
-      rigPanel("magnetic", "Magnetic rig", health.rigs.magnetic, health.leases.magnetic),
-      rigPanel("soft", "Soft arm", health.rigs.soft, health.leases.soft),
+      rigPanel("magnetic", "Magnetic rig", health.rigs.magnetic, health.leases.magnetic, health.role),
+      rigPanel("soft", "Soft arm", health.rigs.soft, health.leases.soft, health.role),
     );
     clear(stationBox).append(
       h("h2", {}, "Station"),
