@@ -297,8 +297,10 @@ def _lm(
 
 # ---------------------------------------------------------------------------------------------
 # One target: the same Levenberg–Marquardt iteration as `_lm`, on Python floats. For a single
-# target numpy's per-call overhead (≈1 µs per operation, ~150 operations per evaluation) dominates,
-# so this path is ~10× faster; the tests check that both paths give the same solutions.
+# target numpy's per-call overhead (≈1 µs per operation, ~150 operations per evaluation) would
+# dominate, so from the target's transform to the IKResult no numpy array is made except for the
+# small LAPACK solve (see `_solve_small`). The arithmetic is the same up to rounding (a few
+# products are in closed form); the tests check that both paths give the same solutions.
 
 # The same Taylor series (and threshold) as controllers.soft.pcc, so both paths agree.
 _DS = tuple(pcc._DS_COEF[: pcc._SERIES_TERMS])
@@ -307,6 +309,7 @@ _SERIES_BELOW_SCALAR = pcc._SERIES_BELOW
 
 
 def _poly(t2: float, c: tuple[float, ...]) -> float:
+    """Σ c[k] t2^k by Horner's rule (the order of pcc._series, so the values agree)."""
     out = 0.0
     for k in reversed(c):
         out = out * t2 + k
