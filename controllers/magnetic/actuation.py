@@ -230,8 +230,15 @@ def apply_limits(currents: np.ndarray, limits: CurrentLimits) -> tuple[np.ndarra
         Limited currents, A (direction in current space kept).
     scale : float
         The factor applied, in (0, 1].
+
+    Raises
+    ------
+    ValueError
+        A current that is not finite (a singular solve): no limit can scale it safely.
     """
     currents = np.asarray(currents, dtype=float)
+    if not np.all(np.isfinite(currents)):
+        raise ValueError(f"coil currents must be finite, got {currents.tolist()}")
     peak = float(np.abs(currents).max(initial=0.0))
     total = float(np.abs(currents).sum())
     scale = 1.0

@@ -66,6 +66,9 @@ class PathLimits:
         m/s, largest v_des accepted.
     max_angular_speed : float
         rad/s, largest ω_des accepted.
+    max_duration : float
+        s, longest path (hold included) accepted: a tiny speed would otherwise give a run that
+        never ends.
     """
 
     dish_radius: float
@@ -73,6 +76,7 @@ class PathLimits:
     margin: float
     max_speed: float
     max_angular_speed: float
+    max_duration: float = float("inf")
 
     @property
     def max_radius(self) -> float:
@@ -169,6 +173,11 @@ def path_from_waypoints(
     times = np.concatenate([[0.0], np.cumsum(seg[seg > 0])])
     if times.size < 2:
         raise ValueError("waypoints must not all be the same pose")
+    if hold + times[-1] > limits.max_duration:
+        raise ValueError(
+            f"the path would take {hold + times[-1]:.0f} s at {speed * 1e3:g} mm/s; a run may "
+            f"last at most {limits.max_duration:g} s: raise the speed or shorten the path"
+        )
     return Path(name=name, waypoints=w, times=times, hold=float(hold))
 
 

@@ -161,6 +161,7 @@ def path_limits(config: Mapping[str, Any]) -> PathLimits:
         margin=float(p["margin"]),
         max_speed=float(p["max_speed"]),
         max_angular_speed=float(np.deg2rad(p["max_angular_speed_deg"])),
+        max_duration=float(p["max_duration_s"]),
     )
 
 

@@ -164,6 +164,10 @@ def test_apply_limits_picks_the_binding_limit():
     assert np.abs(out).sum() == pytest.approx(30.0)
     with pytest.raises(ValueError, match="positive"):
         CurrentLimits(per_coil=-1.0, supply=59.0)
+    # NaN compares false with every limit: it would pass unscaled (and become a garbage duty)
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="finite"):
+            apply_limits(np.array([1.0, bad, 0.0, 0.0]), limits)
 
 
 def test_condition_number_matches_numpy(models):

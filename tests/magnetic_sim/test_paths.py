@@ -11,6 +11,7 @@ LIMITS = PathLimits(
     margin=0.0015,
     max_speed=0.01,
     max_angular_speed=np.deg2rad(90),
+    max_duration=1800.0,
 )
 
 
@@ -33,6 +34,8 @@ def test_linear_interpolation_reaches_each_waypoint_at_its_time():
         ([[0, 0, 0]], 0.002, "m >= 2"),
         ([[0, 0, 0], [0.01, 0, 0]], 0.05, "speed"),
         ([[0, 0, 0], [0.01, 0, 0]], -1.0, "speed"),
+        # 10 mm at 1e-300 mm/s: a run that would never end (1e298 s)
+        ([[0, 0, 0], [0.01, 0, 0]], 1e-303, "at most 1800 s"),
     ],
 )
 def test_bad_user_paths_are_refused_with_the_reason(waypoints, speed, message):
