@@ -316,8 +316,11 @@ def _poly(t2: float, c: tuple[float, ...]) -> float:
     return out
 
 
-def _seg_scalar(u: float, v: float, L: float) -> tuple:
+def _seg_scalar(u: float, v: float, L: float, dR: bool = True) -> tuple:
     """Segment R (row-major 9-tuple), p, ∂(R, p)/∂u, ∂/∂v, ∂p/∂L (see pcc docstring), and ω_u, ω_v.
+
+    With ``dR`` False, ∂R/∂u and ∂R/∂v are None: the last segment's are not needed (they act on
+    the tip seen from its end, which is 0).
 
     ω_u, ω_v are the angular velocities per unit of u, v in the segment's base frame, the vee of
     (∂R/∂u) Rᵀ and (∂R/∂v) Rᵀ. R = exp([w]×) with w = (−v, u, 0), so ω = J_l(w) ∂w/∂u with the
@@ -341,13 +344,15 @@ def _seg_scalar(u: float, v: float, L: float) -> tuple:
     R = (1.0 - u * u * G, -uvG, u * S, -uvG, 1.0 - v * v * G, v * S, -u * S, -v * S, c)
     p = (L * u * G, L * v * G, L * S)
     dGu, dSu, dGv, dSv = u * Gd, u * Sd, v * Gd, v * Sd
-    a = -v * G - u * v * dGu
-    dRu = (-2.0 * u * G - u * u * dGu, a, S + u * dSu, a, -v * v * dGu, v * dSu,
-           -(S + u * dSu), -v * dSu, -u * S)  # fmt: skip
+    dRu = dRv = None
+    if dR:
+        a = -v * G - u * v * dGu
+        dRu = (-2.0 * u * G - u * u * dGu, a, S + u * dSu, a, -v * v * dGu, v * dSu,
+               -(S + u * dSu), -v * dSu, -u * S)  # fmt: skip
+        b = -u * G - u * v * dGv
+        dRv = (-u * u * dGv, b, u * dSv, b, -2.0 * v * G - v * v * dGv, S + v * dSv,
+               -u * dSv, -(S + v * dSv), -v * S)  # fmt: skip
     dpu = (L * (G + u * dGu), L * v * dGu, L * dSu)
-    b = -u * G - u * v * dGv
-    dRv = (-u * u * dGv, b, u * dSv, b, -2.0 * v * G - v * v * dGv, S + v * dSv,
-           -u * dSv, -(S + v * dSv), -v * S)  # fmt: skip
     dpv = (L * u * dGv, L * (G + v * dGv), L * dSv)
     K = G + Sd
     Kuv = K * u * v
@@ -396,7 +401,7 @@ def _geometric_scalar(
         Column j: ∂p/∂x_j, then the base-frame angular velocity ω per unit of x_j, times wv.
     """
     n = len(x) // 3
-    segs = [_seg_scalar(x[3 * i], x[3 * i + 1], x[3 * i + 2]) for i in range(n)]
+    segs = [_seg_scalar(x[3 * i], x[3 * i + 1], x[3 * i + 2], i < n - 1) for i in range(n)]
     # The tip seen from the start of each segment: s_i = p_i + R_i s_(i+1), s_n = 0.
     tip = [segs[-1][1]] * n
     for i in range(n - 2, -1, -1):
@@ -409,11 +414,12 @@ def _geometric_scalar(
     for i, (Ri, _, dRu, dpu, dRv, dpv, dpL, om_u, om_v) in enumerate(segs):
         s0, s1, s2 = tip[i + 1] if i + 1 < n else (0.0, 0.0, 0.0)
         for dR, dp, b in ((dRu, dpu, om_u), (dRv, dpv, om_v)):
-            a = (
+            # ∂p/∂x = dR s + dp in the frame before the segment; s = 0 after the last one.
+            a = dp if dR is None else (
                 dR[0] * s0 + dR[1] * s1 + dR[2] * s2 + dp[0],
                 dR[3] * s0 + dR[4] * s1 + dR[5] * s2 + dp[1],
                 dR[6] * s0 + dR[7] * s1 + dR[8] * s2 + dp[2],
-            )  # ∂p/∂x = dR s + dp, in the frame before the segment
+            )  # fmt: skip
             if P is not None:
                 a, b = _mv(P, a), _mv(P, b)
             cols.append([a[0] * w0, a[1] * w1, a[2] * w2, b[0] * w3, b[1] * w4, b[2] * w5])
