@@ -330,6 +330,9 @@ class Rig(abc.ABC):
     def status(self) -> dict[str, Any]:
         run = self._run
         return {
+            # When it was taken (CLOCK_MONOTONIC: one clock for every process of this machine),
+            # so a copy that travelled a slower path never replaces a newer one.
+            "t_mono_s": time.monotonic(),
             "rig": self.name,
             "mode": self.mode,
             "estop_latched": self._latched,

@@ -407,6 +407,7 @@ class RemoteRig:
         self._stopping = False  # set by terminate(): the pipes' end is then not a death
         self._kinds: dict[str, str] = {}  # rig attribute name → "method" | "attribute"
         self._status: dict[str, Any] | None = None  # pushed by the child, refreshed by commands
+        self._status_lock = threading.Lock()
         self._open_runs: set[int] = set()  # started in the child, not yet ended
         self._constants: dict[str, Any] = {}
         ctx = mp.get_context("spawn")
@@ -538,12 +539,21 @@ class RemoteRig:
             if kind == "state":
                 self.state.set(value)
             else:
-                self._status = value
+                self._keep_status(value)
 
     def refresh_status(self) -> dict[str, Any]:
         """Fetch the rig's status now (after a command, so the next read sees its effect)."""
-        self._status = self._request("fast", "call", ("status",))
-        return self._status
+        status = self._request("fast", "call", ("status",))
+        self._keep_status(status)
+        return status
+
+    def _keep_status(self, status: dict[str, Any]) -> None:
+        # The push (every STATUS_PERIOD_S) and a command's refresh race on two pipes: an older
+        # push arriving after the refresh must not undo it (an e-stop's "safe" would flicker).
+        with self._status_lock:
+            old = self._status
+            if old is None or status.get("t_mono_s", 0.0) >= old.get("t_mono_s", 0.0):
+                self._status = status
 
     # -- calls --------------------------------------------------------------------------------
     def _request(

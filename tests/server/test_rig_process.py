@@ -223,3 +223,14 @@ def test_a_child_that_cannot_answer_its_estop_is_killed(parts):
     _wait(lambda: not rig.process_alive)
     assert not rig.process_alive
     rig.stop()
+
+
+def test_an_older_status_push_never_replaces_a_newer_refresh(probe):
+    probe.estop("test")  # the call's refresh: latched and safe
+    fresh = probe.status()
+    assert fresh["estop_latched"] and fresh["estop_safe"]
+    stale = {**fresh, "estop_latched": False, "estop_safe": False, "t_mono_s": 0.0}
+    probe._keep_status(stale)  # a push taken before the e-stop, arriving after its refresh
+    assert probe.status()["estop_safe"]
+    probe.reset_estop()
+    assert not probe.status()["estop_latched"]
