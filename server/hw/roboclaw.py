@@ -211,11 +211,11 @@ class RoboClawCoilDrivers:
 
     def stop(self) -> None:
         # Every board is zeroed even if one fails; the first failure is re-raised afterwards.
-        first: RoboClawError | None = None
+        first: OSError | None = None
         for b in sorted({b for b, _ in self.channels}):
             try:
                 self.boards[b].set_duties(0, 0)
-            except RoboClawError as exc:
+            except OSError as exc:  # RoboClawError, or the port's own SerialException
                 first = first or exc
         self._duties[:] = 0
         if first is not None:

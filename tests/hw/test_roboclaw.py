@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 import pytest
+import serial
 
 from server.hw.roboclaw import RoboClaw, RoboClawCoilDrivers, RoboClawError, crc16
 from tests.hw.emulators import RoboClawEmulator, xmodem
@@ -118,3 +119,19 @@ def test_a_board_that_does_not_keep_the_timeout_is_refused():
     finally:
         port.close()
         other.close()
+
+
+def test_stop_zeroes_every_board_even_when_one_fails(board):
+    emu, port = board
+
+    class Unplugged(RoboClaw):  # its USB adapter is gone: the port itself raises
+        def set_duties(self, duty_m1, duty_m2):
+            raise serial.SerialException("write failed: [Errno 5] Input/output error")
+
+    drivers = RoboClawCoilDrivers(
+        [Unplugged(port, 0x80), RoboClaw(port, 0x81)], [(0, 1), (0, 2), (1, 1), (1, 2)]
+    )
+    RoboClaw(port, 0x81).set_duties(5000, -5000)
+    with pytest.raises(serial.SerialException, match="Input/output error"):
+        drivers.stop()
+    assert emu.duties[0x81] == [0, 0]  # the other board was zeroed all the same
