@@ -671,8 +671,8 @@ def _lm_scalar(
 
 def _scalar_weights(w: np.ndarray, scale: float) -> tuple[tuple, bool]:
     """Weights on the 6 error components with rotation scaled to m, and whether rotation counts."""
-    wl = w.tolist()
-    return (*wl[:3], *(v * scale for v in wl[3:])), any(v > 0 for v in wl[3:])
+    w0, w1, w2, w3, w4, w5 = w.tolist()
+    return (w0, w1, w2, w3 * scale, w4 * scale, w5 * scale), (w3 > 0 or w4 > 0 or w5 > 0)
 
 
 def _lm_one(
