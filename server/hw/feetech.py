@@ -69,13 +69,21 @@ class STSBus:
         self._lock = lock or threading.Lock()
 
     def _transact(self, msg: bytes, reply_params: int | None) -> bytes:
+        error, data = self._exchange(msg, reply_params)
+        if error:
+            raise FeetechError(f"servo {msg[2]}: error flags {error:#04x}")
+        return data
+
+    def _exchange(self, msg: bytes, reply_params: int | None) -> tuple[int, bytes]:
+        """(error byte, data) of the reply to ``msg``; FeetechError for no, a short, a corrupt
+        or another servo's reply (an error-flagged one is returned: it still carries data)."""
         with self._lock:
             self.port.reset_input_buffer()
             self.port.write(msg)
             if self.echo:
                 self.port.read(len(msg))
             if reply_params is None:
-                return b""
+                return 0, b""
             reply = self.port.read(6 + reply_params)
         if len(reply) != 6 + reply_params or reply[:2] != b"\xff\xff":
             raise FeetechError(f"servo {msg[2]}: no or short reply ({reply.hex()})")
@@ -83,9 +91,7 @@ class STSBus:
             raise FeetechError(f"servo {msg[2]}: reply checksum mismatch ({reply.hex()})")
         if reply[2] != msg[2] or reply[3] != reply_params + 2:
             raise FeetechError(f"servo {msg[2]}: reply from id {reply[2]} of length {reply[3]}")
-        if reply[4]:
-            raise FeetechError(f"servo {msg[2]}: error flags {reply[4]:#04x}")
-        return reply[5:-1]
+        return reply[4], reply[5:-1]
 
     def ping(self, servo_id: int) -> bool:
         """True if the servo answers."""
@@ -115,6 +121,15 @@ class STSBus:
         """Present position, counts (signed)."""
         data = self._transact(packet(servo_id, INST_READ, bytes([REG_PRESENT_POSITION, 2])), 2)
         return decode_position(struct.unpack("<H", data)[0])
+
+    def read_position_flagged(self, servo_id: int) -> tuple[int, int]:
+        """(present position in counts, error flags) — a reply with error flags set (overload,
+        overheat, voltage…) still carries the position: for a safe state that must re-target
+        the servo where it is. FeetechError only when there is no valid reply."""
+        error, data = self._exchange(
+            packet(servo_id, INST_READ, bytes([REG_PRESENT_POSITION, 2])), 2
+        )
+        return decode_position(struct.unpack("<H", data)[0]), error
 
 
 def _goal(counts: int, speed: int, acc: int) -> bytes:

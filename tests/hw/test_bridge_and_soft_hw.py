@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from server.hw.bridge import BridgeError, IOBridge, frame, unframe
-from server.hw.feetech import STSBus
+from server.hw.feetech import STSBus, encode_position
 from server.hw.soft_arm import HwPneumatics, HwTendonMotors
 from tests.hw.emulators import BridgeEmulator, STSEmulator
 
@@ -73,3 +73,36 @@ def test_refusal_and_silence_raise(rig):
     bridge_emu.silent = True
     with pytest.raises(BridgeError, match="no reply"):
         bridge.request("POS?")
+
+
+@pytest.mark.parametrize(
+    ("c1", "c2", "match"),
+    [
+        ([10, 20, 30, 40], [5, 40000, 0, 0], r"C2 winder 2: goal 42048 counts"),  # not encodable
+        ([10, 20, 30, 40], [5, 6.5, 0, 0], r"C2 winder targets must be whole counts"),
+        ([10, 20, 30, 40], [5, np.nan, 0, 0], r"C2 winder targets must be whole counts"),
+        ([10, 20.5, 30, 40], [5, 6, 0, 0], r"C1 slide targets must be whole steps"),
+        ([10, 20, 30], [5, 6, 0, 0], r"C1 slide targets must have shape \(4,\)"),
+    ],
+)
+def test_a_bad_target_on_either_axis_sends_nothing_to_either(rig, c1, c2, match):
+    bridge_emu, sts_emu, bridge, bus = rig
+    motors = HwTendonMotors(bridge, bus, [1, 2, 3, 4], 2000, 1500, np.full(4, 2048))
+    with pytest.raises(ValueError, match=match):
+        motors.move_to(np.array(c1), np.array(c2))
+    assert bus.ping(1)  # answered in bus order: anything sent before it has been handled
+    assert b"STEP" not in bytes(bridge_emu.received) and bridge_emu.steps == [0, 0, 0, 0]
+    assert b"\xff\xff\xfe" not in bytes(sts_emu.received)  # no goal broadcast
+
+
+def test_stop_without_any_goal_sent_retargets_the_winders_where_they_are(rig):
+    bridge_emu, sts_emu, bridge, bus = rig
+    motors = HwTendonMotors(bridge, bus, [1, 2, 3, 4], 2000, 1500, np.full(4, 2048))
+    for sid, at in zip((1, 2, 3, 4), (2000, 2100, -5, 0), strict=True):
+        sts_emu.registers[sid][56:58] = encode_position(at).to_bytes(2, "little")
+    motors.stop()
+    assert bus.ping(1)
+    assert b"$HALT*" in bytes(bridge_emu.received)
+    assert [sts_emu.present(i) for i in (1, 2, 3, 4)] == [2000, 2100, -5, 0]
+    goals = [int.from_bytes(sts_emu.registers[i][42:44], "little") for i in (1, 2, 3, 4)]
+    assert goals == [2000, 2100, 0x8005, 0]  # sign-magnitude -5

@@ -52,3 +52,37 @@ def test_missing_servo_read_raises(bus):
     _, sts = bus
     with pytest.raises(FeetechError, match="no or short reply"):
         sts.read_position(7)
+
+
+class OverloadedServos(STSEmulator):
+    """Servos whose status replies carry error ``flags`` per id (bit 5 = overload)."""
+
+    def __init__(self) -> None:
+        self.flags: dict[int, int] = {}
+        super().__init__()
+
+    def parse(self, buffer):
+        used, reply = super().parse(buffer)
+        if reply and self.flags.get(reply[2]):
+            body = bytearray(reply[2:-1])
+            body[2] = self.flags[reply[2]]
+            reply = b"\xff\xff" + bytes(body) + bytes([(~sum(body)) & 0xFF])
+        return used, reply
+
+
+def test_a_flagged_reply_still_gives_the_position_to_the_flag_tolerant_read():
+    emu = OverloadedServos()
+    port = emu.open_port()
+    try:
+        sts = STSBus(port)
+        sts.move(2, -300, speed=500)
+        emu.flags = {2: 0x20}
+        with pytest.raises(FeetechError, match="error flags 0x20"):
+            sts.read_position(2)  # the strict read refuses it
+        assert sts.read_position_flagged(2) == (-300, 0x20)
+        assert sts.read_position_flagged(1) == (0, 0)
+        with pytest.raises(FeetechError, match="no or short reply"):
+            sts.read_position_flagged(7)  # no reply at all is still an error
+    finally:
+        port.close()
+        emu.close()
