@@ -24,7 +24,21 @@ camera feedback over repeated passes: the experiment's own corrector
 pose the camera measured at the end of each point's period is fed back into the next pass's
 commands, starting from a base model's open-loop commands (hybrid when trained, else CC).
 
-Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``), motors holding.
+Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``), motors holding,
+chamber set-points idle (NaN), the trajectory plan dropped. Every actuator is commanded even if
+another one fails (the first error is raised afterwards).
+
+Incidents. A command is tagged with the rig's command epoch when it is accepted; an e-stop, the
+safe state and every fault start a new epoch, and the arm loop drops commands of an older one, so
+nothing accepted before an incident is ever applied after it. A fault in either loop (a loop
+exception, or the pressure loop's sensor fault) puts the whole rig in its safe state and keeps it
+there — both loops run their idle (safe) cycle, commands are refused with the reason — until the
+faults are cleared (:meth:`SoftRig.clear_faults`; an e-stop reset alone does not). A trajectory
+point is only commanded while its run is the active run.
+
+Motor range: ``soft.toml`` ``[cN.motor] range_units`` is the one definition of the motors' allowed
+targets; :meth:`SoftRig.commands_for`, which every command to the motors goes through, refuses a
+command outside it (ValueError naming the axis and the limit) before anything is sent.
 """
 
 from __future__ import annotations
@@ -111,6 +125,27 @@ class Plan:
         return len(self.targets) * self.point_period_s + self.settle_s
 
 
+def motor_ranges_from_config(soft: Mapping[str, Any]) -> list[tuple[str, str, int, int]]:
+    """Per segment (name, unit, lo, hi) of ``soft.toml`` ``[<segment>.motor] range_units``:
+    the one definition of the tendon motors' allowed targets (steps for slides, counts for
+    winders)."""
+    out = []
+    for name in soft["segments"]:
+        motor = soft[name]["motor"]
+        try:
+            lo, hi = (int(v) for v in motor["range_units"])
+        except KeyError as exc:
+            raise ValueError(f"soft config: missing '{name}.motor.range_units'") from exc
+        if not lo < hi:
+            raise ValueError(
+                f"soft config: '{name}.motor.range_units' must be [lo, hi] with lo < hi, "
+                f"got {[lo, hi]}"
+            )
+        unit = "steps" if motor.get("kind") == "slide" else "counts"
+        out.append((str(name), unit, lo, hi))
+    return out
+
+
 class _RunEnded(Exception):
     """A closed-loop run was stopped, e-stopped or faulted between passes."""
 
@@ -158,6 +193,15 @@ class SoftRig(Rig):
         self.checkpoint_dir = Path(checkpoint_dir).expanduser()
         self.safe_vent = bool(safe_vent)
         self.ik_tolerance_m = float(ik_tolerance_m)
+        self.motor_ranges = motor_ranges_from_config(config["soft"])
+        if len(self.motor_ranges) != 2:
+            raise ValueError(f"the soft rig drives two segments, got {len(self.motor_ranges)}")
+        if devices.mode == "sim":
+            self._check_sim_motor_ranges(config)
+        # Commands carry the epoch they were accepted in; an incident starts a new one.
+        self._epoch = 0
+        self._epoch_lock = threading.Lock()
+        self._fault_reason: str | None = None  # set by any soft fault, until clear_faults
         self._learned: dict[str, Any] = {}
         self._commands: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self._plan: Plan | None = None
@@ -174,7 +218,7 @@ class SoftRig(Rig):
         self.add_loop(
             LoopThread(
                 "soft.pressure",
-                self.pressure.cycle,
+                self._pressure_cycle,
                 devices.clock,
                 period_s=1.0 / rate,
                 on_fault=self.on_loop_exception,
@@ -195,15 +239,94 @@ class SoftRig(Rig):
         )
 
     # ---------------------------------------------------------------- safety
+    def _check_sim_motor_ranges(self, config: Mapping[str, Any]) -> None:
+        """The twin's motors (``soft_sim.toml`` ``[motors.<segment>] range_units``, which its
+        builder still reads) must stop where the arm's range is: refuse to start otherwise."""
+        motors = config.get("soft_sim", {}).get("motors", {})
+        for name, _unit, lo, hi in self.motor_ranges:
+            sim = motors.get(name, {}).get("range_units")
+            if sim is not None and [int(v) for v in sim] != [lo, hi]:
+                raise ValueError(
+                    f"soft_sim.motors.{name}.range_units {list(sim)} differs from the arm's "
+                    f"soft.{name}.motor.range_units {[lo, hi]}: set them equal"
+                )
+
+    def _new_epoch(self) -> None:
+        """Invalidate every command accepted so far and drop the plan (any thread)."""
+        with self._epoch_lock:
+            self._epoch += 1
+        self._plan = None
+        self._recording = None
+        while True:
+            try:
+                self._commands.get_nowait()
+            except queue.Empty:
+                break
+
     def safe(self) -> None:
-        self.devices.pneumatics.safe(vent=self.safe_vent)
-        self.devices.motors.stop()
+        """Pumps off, valves per policy, motors holding, set-points idle, plan dropped; every
+        actuator is commanded even if another fails, the first error is raised afterwards."""
+        self._new_epoch()
+        errors: list[Exception] = []
+        try:
+            self.pressure.set_setpoints(np.full(self.pressure.n, np.nan))
+        except Exception as exc:  # cannot fail for NaN; never skip the devices for it
+            errors.append(exc)
+        try:
+            self.devices.pneumatics.safe(vent=self.safe_vent)
+        except Exception as exc:
+            errors.append(exc)
+        try:
+            self.devices.motors.stop()
+        except Exception as exc:
+            errors.append(exc)
+        if errors:
+            raise errors[0]
+
+    def estop_now(self, reason: str) -> None:
+        try:
+            super().estop_now(reason)  # latches first, then safe()
+        finally:
+            self._new_epoch()  # after the latch: a command checked before it is invalid now
 
     def on_reset(self) -> None:
-        # Nothing re-inflates on its own after a reset: chambers idle until a new set-point.
+        # Nothing re-inflates on its own after a reset: chambers idle until a new set-point,
+        # and nothing accepted before the reset is applied after it.
+        self._new_epoch()
         self.pressure.set_setpoints(np.full(self.pressure.n, np.nan))
         self.pressure.clear_fault()
-        self._commands.put(("clear",))
+        self._commands.put((self._epoch, "clear"))
+
+    def _enter_fault(self, reason: str) -> None:
+        if self._fault_reason is None:
+            self._fault_reason = reason
+
+    def on_loop_exception(self, exc: BaseException) -> None:
+        # A cycle raised (its LoopThread is faulted now), or an idle cycle raised: the whole
+        # rig goes safe; a real fault keeps both loops idle until the faults are cleared.
+        if any(loop.faulted for loop in self.loops.values()):
+            self._enter_fault(f"{type(exc).__name__}: {exc}")
+        self.safe()
+
+    def _on_loop_fault(self, loop_name: str, message: str) -> None:
+        # Either loop's fault (a loop exception, or the pressure loop's sensor fault from its
+        # on_fault): the other loop must not keep actuating.
+        self._enter_fault(f"loop {loop_name}: {message}")
+        try:
+            self.safe()
+        except Exception as exc:
+            message = f"{message}; safe state failed: {exc!r}"
+        super()._on_loop_fault(loop_name, message)
+
+    def clear_faults(self) -> None:
+        super().clear_faults()  # refuses while latched; on_reset; loops resumed
+        self._fault_reason = None
+
+    def _pressure_cycle(self) -> Any:
+        """The pressure loop's cycle; while the rig is in fault, its safe (idle) cycle."""
+        if self._fault_reason is not None:
+            return self._pressure_idle()
+        return self.pressure.cycle()
 
     def _pressure_idle(self) -> Any:
         """Held or faulted: pumps off, valves per policy; the readings still update."""
@@ -219,14 +342,16 @@ class SoftRig(Rig):
             readings=readings,
             pump=np.zeros(pn.n_chambers),
             vent=np.full(pn.n_chambers, self.safe_vent),
-            fault="safe state",
+            # a latched sensor fault keeps its name ("nan", "range", "stale")
+            fault=self.pressure.status().fault or "safe state",
             cycles=self.pressure.status().cycles,
         )
         return self._idle_status
 
     def _pressure_status(self) -> Any:
         loop = self.loops["soft.pressure"]
-        if (loop.held or loop.faulted) and self._idle_status is not None:
+        idle = loop.held or loop.faulted or self._fault_reason is not None
+        if idle and self._idle_status is not None:
             return self._idle_status
         return self.pressure.status()
 
@@ -239,6 +364,12 @@ class SoftRig(Rig):
                 f"the pressure loop is in its safe state: {detail}. "
                 "Fix the cause, then clear the faults"
             )
+        reason = self._fault_reason
+        if reason is not None:  # both loops are held safe until the faults are cleared
+            raise RigBusy(
+                f"rig 'soft' is in its safe state after a fault ({reason}). "
+                "Fix the cause, then clear the faults"
+            )
 
     def _ready(self) -> None:
         self.require_ready()
@@ -248,6 +379,13 @@ class SoftRig(Rig):
     def check_q(self, q: np.ndarray) -> np.ndarray:
         """CC parameters (n, 6) within the joint limits; ValueError naming the first violation."""
         q = np.atleast_2d(np.asarray(q, float))
+        n_q = 3 * self.params.n_segments
+        if q.ndim != 2 or q.shape[1] != n_q:
+            raise ValueError(f"CC parameters must have shape (n, {n_q}), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            k, j = (int(v) for v in np.argwhere(~np.isfinite(q))[0])
+            name = ("alpha", "theta", "length")[j % 3]
+            raise ValueError(f"segment {j // 3 + 1}: {name} must be a finite number, got {q[k, j]}")
         lim = self.params.limits
         for i in range(self.params.n_segments):
             theta, length = q[:, 3 * i + 1], q[:, 3 * i + 2]
@@ -268,6 +406,7 @@ class SoftRig(Rig):
         """Motor positions (n, 4), (n, 4) and set pressures (n, 2) Pa for CC parameters (n, 6)."""
         q = self.check_q(q)
         c1, c2 = motor_commands(q, self.params)
+        self.check_motor_targets(c1, c2)
         pressures = np.stack(
             [
                 pressure_for_length(q[:, 3 * i + 2], seg, clip=True)
@@ -278,6 +417,22 @@ class SoftRig(Rig):
         lo, hi = self.pressure_params.setpoint_limits
         return c1, c2, np.clip(pressures, lo, hi)
 
+    def check_motor_targets(self, c1: np.ndarray, c2: np.ndarray) -> None:
+        """ValueError, naming the axis and the limit, if any target of either axis lies outside
+        the motors' range (``soft.toml`` ``[cN.motor] range_units``); both axes are checked
+        before anything is sent."""
+        for (name, unit, lo, hi), targets in zip(self.motor_ranges, (c1, c2), strict=True):
+            t = np.atleast_2d(np.asarray(targets))
+            bad = ~np.isfinite(t) | (t < lo) | (t > hi)
+            if np.any(bad):
+                k, j = (int(v) for v in np.argwhere(bad)[0])
+                where = f" at point {k}" if t.shape[0] > 1 else ""
+                raise ValueError(
+                    f"segment {name} tendon {j + 1}: motor target {t[k, j]:g} {unit}{where} is "
+                    f"outside the motor range [{lo}, {hi}] {unit} "
+                    f"(soft.{name}.motor.range_units)"
+                )
+
     def set_pressures(self, pressures_pa: np.ndarray) -> None:
         """Per-segment absolute set-points, Pa (NaN = idle); limits enforced by the loop."""
         self._ready()
@@ -285,9 +440,10 @@ class SoftRig(Rig):
 
     def set_cc(self, q: np.ndarray) -> dict[str, Any]:
         """Command CC parameters (6,) now: motors and pressures."""
+        epoch = self._epoch  # read before the checks: an incident after them invalidates it
         self._ready()
         c1, c2, p = self.commands_for(q)
-        self._commands.put(("pose", np.asarray(q, float).reshape(6), c1[0], c2[0], p[0]))
+        self._commands.put((epoch, "pose", np.asarray(q, float).reshape(6), c1[0], c2[0], p[0]))
         return {"c1_steps": c1[0].tolist(), "c2_counts": c2[0].tolist(), "pressures_pa": p[0]}
 
     def ik(self, targets_m: np.ndarray) -> np.ndarray:
@@ -413,6 +569,7 @@ class SoftRig(Rig):
 
         if base_model not in MODELS:
             raise ValueError(f"unknown base model {base_model!r}; expected one of {list(MODELS)}")
+        epoch = self._epoch  # every pass is dropped after an incident
         self._ready()
         targets = np.atleast_2d(np.asarray(targets_m, float))
         first = self.plan(name, targets, base_model)
@@ -454,7 +611,7 @@ class SoftRig(Rig):
                 measured=np.full((len(targets), 6), np.nan),
                 done=threading.Event(),
             )
-            self._commands.put(("plan", run_id, plan))
+            self._commands.put((epoch, "plan", run_id, plan))
             while not plan.done.wait(0.05):
                 run = self.active_run
                 if run is None or run.id != run_id:
@@ -485,12 +642,13 @@ class SoftRig(Rig):
                     "pass_mean_error_mm": [float(e * 1e3) for e in result.iteration_errors],
                 },
             )
-            self._commands.put(("clear",))
+            self._commands.put((self._epoch, "clear"))
 
         threading.Thread(target=drive, name=f"soft.closed_loop.{run_id}", daemon=True).start()
         return run_id, first, passes
 
     def start_trajectory_run(self, plan: Plan, model: str, params: dict[str, Any]) -> int:
+        epoch = self._epoch
         self._ready()
         run_id = self.open_run(
             kind="trajectory",
@@ -506,13 +664,13 @@ class SoftRig(Rig):
             },
             columns=COLUMNS,
         )
-        self._commands.put(("plan", run_id, plan))
+        self._commands.put((epoch, "plan", run_id, plan))
         return run_id
 
     def stop_run(self) -> int | None:
         """End the run ("stopped"); the arm holds its last command."""
         ended = self.close_run("stopped", self._summary())
-        self._commands.put(("clear",))
+        self._commands.put((self._epoch, "clear"))
         return ended
 
     def workspace(self) -> dict[str, Any]:
@@ -555,6 +713,9 @@ class SoftRig(Rig):
                 cmd = self._commands.get_nowait()
             except queue.Empty:
                 return
+            epoch, cmd = cmd[0], cmd[1:]
+            if epoch != self._epoch:
+                continue  # accepted before an e-stop, a fault or a reset: never applied
             if cmd[0] == "pose":
                 _, q, c1, c2, p = cmd
                 self._plan = None
@@ -572,16 +733,24 @@ class SoftRig(Rig):
                 self._recording = None
 
     def _arm_cycle(self) -> dict[str, Any]:
+        if self._fault_reason is not None:  # the rig is in fault: hold safe until cleared
+            return self._arm_idle()
         now = self.devices.clock.now()
         self._apply_commands(now)
         plan, target = self._plan, None
         if plan is not None and self._plan_t0 is not None:
             k = min(int((now - self._plan_t0) / plan.point_period_s), len(plan.targets) - 1)
             if k != self._point:
-                self._point = k
-                self._q_cmd = plan.q[k]
-                self._command(plan.c1_steps[k], plan.c2_counts[k], plan.pressures_pa[k])
-            target = plan.targets[self._point]
+                run = self.active_run
+                if run is None or run.id != self._recording:
+                    # its run has ended (stopped, e-stopped, faulted): no more of its commands
+                    self._plan = plan = None
+                else:
+                    self._point = k
+                    self._q_cmd = plan.q[k]
+                    self._command(plan.c1_steps[k], plan.c2_counts[k], plan.pressures_pa[k])
+            if plan is not None:
+                target = plan.targets[self._point]
         reading = self.devices.camera.read_pose()
         status = self._pressure_status()
         run = self.active_run
