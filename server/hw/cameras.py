@@ -22,6 +22,17 @@ class CameraError(IOError):
     """The capture could not be opened or stopped delivering frames."""
 
 
+def _open_capture(source: int | str, what: str) -> cv2.VideoCapture:
+    """An open capture; a live device is asked to queue one frame only (V4L2 queues 4 by
+    default, so ``read()`` would hand a 20 Hz loop frames up to 200 ms old)."""
+    capture = cv2.VideoCapture(source)
+    if not capture.isOpened():
+        raise CameraError(f"cannot open {what} source {source!r}")
+    if isinstance(source, int):
+        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # a backend without the property ignores it
+    return capture
+
+
 class OpenCVCamera:
     """Implements the magnetic rig's ``Camera``.
 
@@ -36,9 +47,7 @@ class OpenCVCamera:
     """
 
     def __init__(self, source: int | str, clock: Clock, latency: float = 0.0) -> None:
-        self.capture = cv2.VideoCapture(source)
-        if not self.capture.isOpened():
-            raise CameraError(f"cannot open camera source {source!r}")
+        self.capture = _open_capture(source, "camera")
         self.clock = clock
         self.latency = float(latency)
         self._index = 0
@@ -126,21 +135,20 @@ class TagPoseCamera:
     """Implements the soft arm's ``PoseCamera``: the tip pose from an AR tag on an OpenCV camera."""
 
     def __init__(self, source: int | str, calib: TagCalibration, clock: Clock) -> None:
-        self.capture = cv2.VideoCapture(source)
-        if not self.capture.isOpened():
-            raise CameraError(f"cannot open pose camera source {source!r}")
+        self.capture = _open_capture(source, "pose camera")
         self.calib = calib
         self.clock = clock
 
     def read_pose(self) -> PoseReading | None:
         ok, image = self.capture.read()
+        t = self.clock.now()  # when the frame arrived, not after the tag was found in it
         if not ok or image is None:
             raise CameraError("pose camera delivered no frame")
         T_camera_tag = tag_pose(image, self.calib)
         if T_camera_tag is None:
             return None
         T = self.calib.T_base_camera @ T_camera_tag @ self.calib.T_tag_tip
-        return PoseReading(T[:3, 3].copy(), euler_zyx_from_matrix(T[:3, :3]), self.clock.now())
+        return PoseReading(T[:3, 3].copy(), euler_zyx_from_matrix(T[:3, :3]), t)
 
     def close(self) -> None:
         self.capture.release()

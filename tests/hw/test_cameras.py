@@ -89,3 +89,25 @@ def test_cameras_replay_a_video_file(tmp_path):
 def test_missing_source_is_a_clear_error():
     with pytest.raises(CameraError, match="cannot open"):
         OpenCVCamera("/nonexistent/video.avi", VirtualClock())
+
+
+def test_a_pose_is_stamped_when_its_frame_arrived_not_after_the_search(tmp_path, monkeypatch):
+    import server.hw.cameras as cameras
+
+    path = str(tmp_path / "one.avi")
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 20, (1280, 720))
+    T = np.diag([1.0, -1.0, -1.0, 1.0])  # the tag facing the camera, 0.5 m in front of it
+    T[2, 3] = 0.5
+    writer.write(render_tag(T))
+    writer.release()
+    clock = VirtualClock(10.0)
+    found = cameras.tag_pose
+
+    def slow_search(image, calib):  # detection and solvePnP take 30 ms of the clock
+        clock.advance(0.03)
+        return found(image, calib)
+
+    monkeypatch.setattr(cameras, "tag_pose", slow_search)
+    calib = TagCalibration(K, np.zeros(5), 0.04, np.eye(4), np.eye(4))
+    reading = TagPoseCamera(path, calib, clock).read_pose()
+    assert reading is not None and reading.t == pytest.approx(10.0)
