@@ -319,8 +319,9 @@ class SoftRig(Rig):
         super()._on_loop_fault(loop_name, message)
 
     def clear_faults(self) -> None:
-        super().clear_faults()  # refuses while latched; on_reset; loops resumed
-        self._fault_reason = None
+        with self._safety_lock:  # the base's: no e-stop between the check and the release
+            super().clear_faults()  # refuses while latched; on_reset; loops resumed
+            self._fault_reason = None
 
     def _pressure_cycle(self) -> Any:
         """The pressure loop's cycle; while the rig is in fault, its safe (idle) cycle."""
@@ -592,6 +593,7 @@ class SoftRig(Rig):
             },
             columns=[*COLUMNS, "pass"],
         )
+        self._refuse_if_incident_since(epoch)
         poses = np.column_stack([targets, np.zeros_like(targets)])
         target = Target(name, targets, poses, np.ones(len(targets)), np.zeros(len(targets)),
                         (np.zeros(3), np.eye(3)[0], np.eye(3)[1]))  # fmt: skip
@@ -664,8 +666,17 @@ class SoftRig(Rig):
             },
             columns=COLUMNS,
         )
+        self._refuse_if_incident_since(epoch)
         self._commands.put((epoch, "plan", run_id, plan))
         return run_id
+
+    def _refuse_if_incident_since(self, epoch: int) -> None:
+        """After opening a run: an e-stop or fault that came since the caller's checks would
+        leave the run open with its plan dropped; end it and refuse instead."""
+        if self._epoch != epoch:
+            why = "an e-stop or a fault came as the run started"
+            self.close_run("fault", {"fault": why})
+            raise RigBusy(f"rig 'soft': {why}; check the status and try again")
 
     def stop_run(self) -> int | None:
         """End the run ("stopped"); the arm holds its last command."""

@@ -168,6 +168,26 @@ def test_a_trajectory_queued_before_an_estop_does_not_start_after_the_reset(env)
     assert rig._plan is None
 
 
+def test_a_fault_landing_as_a_run_opens_leaves_no_run_open_and_nothing_moves(env):
+    rig, dev, sensor, clock = _sim_rig(env)
+    before = _targets(dev)
+    plan = rig._plan_for_q("t", np.zeros((2, 3)), np.stack([_bent_q(rig), _bent_q(rig, 0.8)]))
+    real_open = rig.open_run
+
+    def fault_then_open(**kw):  # the sensor fails after the caller's checks passed
+        sensor.broken = True
+        clock.advance(0.01)
+        rig._pressure_cycle()
+        return real_open(**kw)
+
+    rig.open_run = fault_then_open
+    with pytest.raises(RigBusy, match="as the run started"):
+        rig.start_trajectory_run(plan, "cc", {})
+    assert rig.active_run is None
+    _cycles(rig, clock, 5, dt=PERIOD_S)
+    np.testing.assert_array_equal(_targets(dev)[0], before[0])
+
+
 # ---------------------------------------------------------------- 2. a fault in either loop
 def test_a_pressure_fault_ends_the_trajectory_and_the_arm_loop_stops_commanding(env):
     rig, dev, sensor, clock = _sim_rig(env)
