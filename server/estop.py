@@ -1,9 +1,10 @@
 """The emergency stop: one call puts every rig in its safe state and latches until reset.
 
 Safe states: the magnetic rig's coils at zero current (drivers at zero duty), the soft arm's pumps
-off with its valves vented or held (``[server.estop] soft_valves``) and its motors stopped. A run in
-progress on any rig is stored with outcome "estop". While latched, the rigs' loops keep sensing (the
-live state still streams) but never actuate, and every command that would move a rig is refused.
+off with its valves vented or held (``soft_control.toml`` ``[pressure] safe_state``) and its
+motors stopped. A run in progress on any rig is stored with outcome "estop". While latched, the
+rigs' loops keep sensing (the live state still streams) but never actuate, and every command that
+would move a rig is refused.
 Any authenticated caller may trigger it; resetting needs an operator.
 """
 

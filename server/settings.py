@@ -39,11 +39,6 @@ class RigModes(BaseModel):
     soft_checkpoint_dir: str
 
 
-class EStopSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    soft_valves: Literal["vent", "hold"]
-
-
 class _TokenEnv(BaseSettings):
     """Only the two tokens are read from the environment directly (the Jupyter-like names)."""
 
@@ -81,7 +76,6 @@ class Settings(BaseModel):
     max_path_points: int = Field(ge=2)
     max_body_bytes: int = Field(ge=1000)
     rigs: RigModes
-    estop: EStopSettings
     # The whole merged tree, for the rigs' own sections, and its hash (stored with every run).
     config: dict[str, Any] = Field(default_factory=dict, repr=False)
     config_hash: str = ""

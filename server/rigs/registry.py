@@ -117,7 +117,6 @@ def build_soft(settings: Settings, store: RunStore, events: EventLog) -> Rig:
         settle_s=r.soft_settle_s,
         checkpoint_dir=r.soft_checkpoint_dir,
         ik_tolerance_m=r.soft_ik_tolerance_m,
-        safe_vent=settings.estop.soft_valves == "vent",
         store=store,
         events=events,
         config_hash=settings.config_hash,

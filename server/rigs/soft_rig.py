@@ -24,7 +24,8 @@ camera feedback over repeated passes: the experiment's own corrector
 pose the camera measured at the end of each point's period is fed back into the next pass's
 commands, starting from a base model's open-loop commands (hybrid when trained, else CC).
 
-Safe state: pumps off, valves vented or closed (``[server.estop] soft_valves``), motors holding,
+Safe state: pumps off, valves vented or closed (``soft_control.toml`` ``[pressure] safe_state``),
+motors holding,
 chamber set-points idle (NaN), the trajectory plan dropped. Every actuator is commanded even if
 another one fails (the first error is raised afterwards).
 
@@ -165,7 +166,6 @@ class SoftRig(Rig):
         settle_s: float,
         checkpoint_dir: str,
         ik_tolerance_m: float,
-        safe_vent: bool,
         store: RunStore,
         events: EventLog,
         config_hash: str,
@@ -191,13 +191,12 @@ class SoftRig(Rig):
         self.point_period_s = float(point_period_s)
         self.settle_s = float(settle_s)
         self.checkpoint_dir = Path(checkpoint_dir).expanduser()
-        self.safe_vent = bool(safe_vent)
+        # One setting for every safe state of the chambers: sensor faults, e-stop, loop faults.
+        self.safe_vent = self.pressure_params.safe_vent
         self.ik_tolerance_m = float(ik_tolerance_m)
         self.motor_ranges = motor_ranges_from_config(config["soft"])
         if len(self.motor_ranges) != 2:
             raise ValueError(f"the soft rig drives two segments, got {len(self.motor_ranges)}")
-        if devices.mode == "sim":
-            self._check_sim_motor_ranges(config)
         # Commands carry the epoch they were accepted in; an incident starts a new one.
         self._epoch = 0
         self._epoch_lock = threading.Lock()
@@ -239,18 +238,6 @@ class SoftRig(Rig):
         )
 
     # ---------------------------------------------------------------- safety
-    def _check_sim_motor_ranges(self, config: Mapping[str, Any]) -> None:
-        """The twin's motors (``soft_sim.toml`` ``[motors.<segment>] range_units``, which its
-        builder still reads) must stop where the arm's range is: refuse to start otherwise."""
-        motors = config.get("soft_sim", {}).get("motors", {})
-        for name, _unit, lo, hi in self.motor_ranges:
-            sim = motors.get(name, {}).get("range_units")
-            if sim is not None and [int(v) for v in sim] != [lo, hi]:
-                raise ValueError(
-                    f"soft_sim.motors.{name}.range_units {list(sim)} differs from the arm's "
-                    f"soft.{name}.motor.range_units {[lo, hi]}: set them equal"
-                )
-
     def _new_epoch(self) -> None:
         """Invalidate every command accepted so far and drop the plan (any thread)."""
         with self._epoch_lock:

@@ -77,7 +77,6 @@ def _rig(env, devices, config=None):
         settle_s=0.0,
         checkpoint_dir=str(tmp_path),
         ik_tolerance_m=0.005,
-        safe_vent=True,
         store=store,
         events=EventLog(100),
         config_hash="test",
@@ -404,11 +403,9 @@ def test_the_soft_safe_state_stops_the_motors_though_the_bridge_refuses_safe(env
 
 
 # ---------------------------------------------------------------- 4. the motor range
-def _narrowed(tmp_path, segment, lo, hi, sim_too=False):
+def _narrowed(tmp_path, segment, lo, hi):
     cfg = copy.deepcopy(dict(make_settings(tmp_path).config))
     cfg["soft"][segment]["motor"]["range_units"] = [lo, hi]
-    if sim_too:
-        cfg["soft_sim"]["motors"][segment]["range_units"] = [lo, hi]
     return cfg
 
 
@@ -432,23 +429,21 @@ def test_a_cc_command_outside_the_motor_range_is_refused_and_nothing_is_sent(
     assert [servos.goal(i) - 2048 for i in (1, 2, 3, 4)] == out["c2_counts"]
 
 
-def test_the_twin_must_stop_where_the_arm_range_is(env):
-    cfg = _narrowed(env[0], "c1", -500, 500)
-    with pytest.raises(ValueError, match=r"soft_sim\.motors\.c1\.range_units"):
-        _sim_rig(env, config=cfg)
-    cfg = _narrowed(env[0], "c1", -500, 500, sim_too=True)
+def test_the_twin_stops_where_the_arm_range_is(env):
+    cfg = _narrowed(env[0], "c1", -500, 500)  # the one definition, in soft.toml
     rig, dev, _, _ = _sim_rig(env, config=cfg)
     with pytest.raises(ValueError, match=r"segment c1 .*\[-500, 500\] steps"):
         rig.set_cc(_bent_q(rig))
-    assert dev.motors._c1.limits.range_units == (-500, 500)
+    assert dev.motors._c1.limits.range_units == (-500, 500)  # the twin's travel stop
 
 
-def test_the_default_ranges_come_from_soft_toml_and_match_the_twin(env):
+def test_the_default_ranges_come_from_soft_toml(env):
     cfg = make_settings(env[0]).config
-    rig, _, _, _ = _sim_rig(env)
+    rig, dev, _, _ = _sim_rig(env)
     assert [(n, lo, hi) for n, _, lo, hi in rig.motor_ranges] == [
         (n, *cfg["soft"][n]["motor"]["range_units"]) for n in ("c1", "c2")
     ]
+    assert dev.motors._c2.limits.range_units == tuple(cfg["soft"]["c2"]["motor"]["range_units"])
 
 
 # ---------------------------------------------------------------- 6. non-finite CC parameters

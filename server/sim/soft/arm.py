@@ -282,7 +282,9 @@ def twin_params_from_config(config: Mapping[str, Any]) -> TwinParams:
     limits = []
     for name in names:
         t = _req(motors, name, "motors")
-        lo, hi = (int(v) for v in _req(t, "range_units", f"motors.{name}"))
+        # The travel stop is the arm's one motor range (soft.toml), which the rig also enforces.
+        motor = _req(_req(config["soft"], name, "soft"), "motor", f"soft.{name}")
+        lo, hi = (int(v) for v in _req(motor, "range_units", f"soft.{name}.motor"))
         limits.append(
             AxisLimits(
                 max_speed=float(_req(t, "max_speed_units_s", f"motors.{name}")),
