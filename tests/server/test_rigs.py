@@ -232,9 +232,11 @@ def test_magnetic_geometry_is_the_config_and_is_what_validation_uses(rigs_client
     h = op(c, "magnetic")
     r_in, r_out = g["reach_radius_mm"] - 0.2, g["reach_radius_mm"] + 0.2
     tgt = {"x_mm": r_out / np.sqrt(2), "y_mm": r_out / np.sqrt(2), "heading_deg": 0}
-    assert c.put("/api/magnetic/target", json=tgt, headers=h).status_code == 422
+    r = c.put("/api/magnetic/target", json=tgt, headers=h)
+    assert r.status_code == 422, r.text
     tgt = {"x_mm": r_in / np.sqrt(2), "y_mm": r_in / np.sqrt(2), "heading_deg": 0}
-    assert c.put("/api/magnetic/target", json=tgt, headers=h).status_code == 200
+    r = c.put("/api/magnetic/target", json=tgt, headers=h)
+    assert r.status_code == 200, r.text
     wp = [{"x_mm": 0, "y_mm": 0, "heading_deg": 0}, {"x_mm": 5, "y_mm": 0, "heading_deg": 0}]
     too_fast = {"waypoints": wp, "speed_mm_s": g["speed"]["max_mm_s"] * 1.05}
     r = c.post("/api/magnetic/runs", json=too_fast, headers=h)
