@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 from server.events import EventLog
@@ -23,11 +22,13 @@ class EStop:
     """The station's e-stop over a set of rigs."""
 
     def __init__(
-        self, rigs: dict[str, Rig], events: EventLog, phase_timeout_s: float = 5.0
+        self, rigs: dict[str, Rig], events: EventLog, phase_timeout_s: float = 8.0
     ) -> None:
         self._rigs = rigs
         self._events = events
-        self.phase_timeout_s = float(phase_timeout_s)  # > the proxies' FAST_TIMEOUT_S
+        # Per phase; more than a proxy's FAST_TIMEOUT_S (3 s), so a hung child is killed and
+        # reported by its own proxy before the station gives up on it.
+        self.phase_timeout_s = float(phase_timeout_s)
         self._lock = threading.Lock()
         self.latched = False
         self.reason: str | None = None
@@ -37,23 +38,24 @@ class EStop:
     def trigger(self, reason: str, source: str) -> dict[str, Any]:
         """Every rig safe and latched; returns the status with the runs it ended.
 
-        The rigs are handled in parallel, each on a thread of its own, so one rig that is slow or
-        hung never delays another's safe state: first every rig's immediate phase (latch, hold,
-        actuators safe), then every rig's settling phase (run ended, safe again after the last
-        live cycle). A rig that has not answered a phase within ``phase_timeout_s`` is reported
-        in ``errors`` (a rig in its own process that cannot answer is killed by its proxy, so its
-        devices' watchdogs stop the actuators).
+        Each rig is handled on a thread of its own, so one rig that is slow or hung never
+        delays another's safe state: its immediate phase (latch, hold, actuators safe), then —
+        once every rig has done its immediate phase, or ``phase_timeout_s`` has passed — its
+        settling phase (run ended "estop", safe again after the last live cycle). A rig whose
+        immediate phase failed still settles (its run is ended, its safe state tried again). A
+        rig that has not finished within twice ``phase_timeout_s`` is reported in ``errors``;
+        its thread goes on, and a rig in its own process that cannot answer is killed by its
+        proxy, so its devices' watchdogs stop the actuators.
         """
-        ended: dict[str, int | None] = {}
-        errors: dict[str, str] = {}
         with self._lock:
             self.latched = True
             if self.since_unix_s is None:
                 self.since_unix_s = time.time()
                 self.reason = reason
                 self.source = source
-            self._in_parallel(lambda rig: rig.estop_now(reason), errors)
-            self._in_parallel(lambda rig: rig.estop_settle(reason), errors, ended)
+            outcomes = self._run_phases(reason)
+        ended = {name: o["ended"] for name, o in outcomes.items() if "ended" in o}
+        errors = {name: o["error"] for name, o in outcomes.items() if "error" in o}
         self._events.emit(
             "error" if errors else "warning",
             "estop",
@@ -63,39 +65,52 @@ class EStop:
         )
         return {**self.status(), "ended_runs": ended, "errors": errors}
 
-    def _in_parallel(
-        self,
-        phase: Callable[[Rig], Any],
-        errors: dict[str, str],
-        results: dict[str, Any] | None = None,
-    ) -> None:
-        """``phase(rig)`` for every rig not yet in ``errors``, concurrently, within the timeout."""
+    def _run_phases(self, reason: str) -> dict[str, dict[str, Any]]:
+        """Both phases on every rig, one thread each; per rig ``{"ended": id}`` and/or
+        ``{"error": why}``, as far as it got within the time allowed."""
+        go_settle = threading.Event()
+        now_done = {name: threading.Event() for name in self._rigs}
+        results: dict[str, dict[str, Any]] = {name: {} for name in self._rigs}
 
         def one(name: str, rig: Rig) -> None:
+            out: dict[str, Any] = {}
             try:
-                value = phase(rig)
-                if results is not None:
-                    results[name] = value
+                rig.estop_now(reason)
             except Exception as exc:  # one rig failing must not keep the other live
-                message = f"{type(exc).__name__}: {exc}"
+                out["error"] = f"{type(exc).__name__}: {exc}"
                 try:
                     rig.safe()
                 except Exception as exc2:
-                    message += f"; safe state failed: {exc2!r}"
-                errors[name] = message
+                    out["error"] += f"; safe state failed: {exc2!r}"
+            now_done[name].set()
+            go_settle.wait()
+            try:
+                out["ended"] = rig.estop_settle(reason)
+            except Exception as exc:
+                why = f"{type(exc).__name__}: {exc}"
+                out["error"] = f"{out['error']}; {why}" if "error" in out else why
+            results[name] = out  # one assignment: the caller never sees a half-written result
 
         threads = {
             name: threading.Thread(target=one, args=(name, rig), name=f"estop-{name}", daemon=True)
             for name, rig in self._rigs.items()
-            if name not in errors
         }
         for t in threads.values():
             t.start()
         deadline = time.monotonic() + self.phase_timeout_s
+        for done in now_done.values():
+            done.wait(max(0.0, deadline - time.monotonic()))
+        go_settle.set()
+        deadline = time.monotonic() + self.phase_timeout_s
+        out: dict[str, dict[str, Any]] = {}
         for name, t in threads.items():
             t.join(max(0.0, deadline - time.monotonic()))
             if t.is_alive():
-                errors[name] = f"no answer within {self.phase_timeout_s:g} s"
+                phase = "its settling phase" if now_done[name].is_set() else "the e-stop"
+                out[name] = {"error": f"no answer to {phase} within {self.phase_timeout_s:g} s"}
+            else:
+                out[name] = dict(results[name])
+        return out
 
     def reset(self, source: str) -> dict[str, Any]:
         """Unlatch every rig that can be (no run resumes). A rig that cannot (e.g. its process

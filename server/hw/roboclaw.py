@@ -33,7 +33,7 @@ CMD_READ_MAIN_BATTERY = 24
 CMD_READ_CURRENTS = 49
 CMD_READ_TEMPERATURE = 82
 DUTY_MAX = 32767
-SERIAL_TIMEOUT_STEP_S = 0.1  # the timeout is one byte of tenths of a second: 0.1–25.5 s
+SERIAL_TIMEOUT_STEPS_PER_S = 10  # the timeout is one byte of tenths of a second: 0.1–25.5 s
 
 
 class RoboClawError(IOError):
@@ -121,14 +121,14 @@ class RoboClaw:
     def set_serial_timeout(self, timeout_s: float) -> None:
         """Arm the board's watchdog: both motors stop if no valid packet arrives for ``timeout_s``
         (s, rounded to 0.1 s; 0.1–25.5 s — the board's 0, "never", is refused here)."""
-        tenths = round(timeout_s / SERIAL_TIMEOUT_STEP_S) if math.isfinite(timeout_s) else 0
+        tenths = _tenths(timeout_s)
         if not 1 <= tenths <= 255:
             raise ValueError(f"serial timeout must be in 0.1–25.5 s, got {timeout_s!r}")
         self._write(CMD_SET_SERIAL_TIMEOUT, bytes([tenths]))
 
     def read_serial_timeout(self) -> float:
         """The board's watchdog timeout, s (0.0: disarmed)."""
-        return self._read(CMD_READ_SERIAL_TIMEOUT, 1)[0] * SERIAL_TIMEOUT_STEP_S
+        return self._read(CMD_READ_SERIAL_TIMEOUT, 1)[0] / SERIAL_TIMEOUT_STEPS_PER_S
 
     def read_currents(self) -> tuple[float, float]:
         """Motor currents of channels 1 and 2, A (10 mA resolution, signed)."""
@@ -142,6 +142,11 @@ class RoboClaw:
     def read_temperature(self) -> float:
         """Board temperature, °C (0.1 °C resolution)."""
         return struct.unpack(">H", self._read(CMD_READ_TEMPERATURE, 2))[0] / 10.0
+
+
+def _tenths(timeout_s: float) -> int:
+    """The serial-timeout byte for ``timeout_s`` (0 for a non-finite value: refused)."""
+    return round(timeout_s * SERIAL_TIMEOUT_STEPS_PER_S) if math.isfinite(timeout_s) else 0
 
 
 def _duty(duty: int) -> int:
@@ -195,11 +200,12 @@ class RoboClawCoilDrivers:
         RoboClawError
             A board did not take it (its answer differs): the coils would not stop on their own.
         """
+        expected = _tenths(timeout_s) / SERIAL_TIMEOUT_STEPS_PER_S  # what set_serial_timeout sent
         for b in sorted({b for b, _ in self.channels}):
             board = self.boards[b]
             board.set_serial_timeout(timeout_s)
             got = board.read_serial_timeout()
-            if not math.isclose(got, round(timeout_s, 1), abs_tol=1e-9):
+            if not math.isclose(got, expected, abs_tol=1e-9):
                 raise RoboClawError(
                     f"RoboClaw {board.address:#x}: serial timeout reads {got:g} s "
                     f"after setting {timeout_s:g} s"

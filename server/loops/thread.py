@@ -172,6 +172,11 @@ class LoopStats:
         return dict(self.__dict__)
 
 
+class SensingError(Exception):
+    """Raised (``from`` the cause) by an idle cycle that has commanded the safe state but could
+    not sense afterwards, e.g. a camera that is gone: reported, but not a failed safe state."""
+
+
 class LoopThread:
     """Run ``cycle`` on a dedicated thread at a fixed rate, or paced by the cycle itself.
 
@@ -264,6 +269,8 @@ class LoopThread:
         self._idle_error_listeners: list[Callable[[str, str], None]] = []
         self._idle_errors = 0
         self._last_idle_error: str | None = None
+        self._sensing_errors = 0
+        self._last_sensing_error: str | None = None
         if nice is not None and not -20 <= int(nice) <= 19:
             raise ValueError(f"nice must be in [-20, 19], got {nice}")
         self.nice = None if nice is None else int(nice)
@@ -292,10 +299,12 @@ class LoopThread:
 
     def hold(self) -> None:
         """Stop calling ``cycle`` (run ``idle`` instead) until :meth:`release`."""
+        self._forget_idle_errors()  # counted, and told, afresh for this hold
         self._held.set()
 
     def release(self) -> None:
         self._held.clear()
+        self._forget_idle_errors()
 
     def clear_fault(self) -> None:
         """Resume cycling after a fault (the caller has reset what needed resetting)."""
@@ -303,14 +312,22 @@ class LoopThread:
             self._fault = None
             self._fault_trace = None
         self._faulted.clear()
+        self._forget_idle_errors()
+
+    def _forget_idle_errors(self) -> None:
+        with self._lock:
+            self._idle_errors, self._last_idle_error = 0, None
+            self._sensing_errors, self._last_sensing_error = 0, None
 
     def add_fault_listener(self, listener: Callable[[str, str], None]) -> None:
         """``listener(loop_name, message)`` is called on the loop thread after each fault."""
         self._fault_listeners.append(listener)
 
-    def add_idle_error_listener(self, listener: Callable[[str, str], None]) -> None:
-        """``listener(loop_name, message)`` is called on the loop thread when the safe-state
-        (idle) cycle fails: the first time, whenever its message changes, and every 100th."""
+    def add_idle_error_listener(self, listener: Callable[[str, str, bool], None]) -> None:
+        """``listener(loop_name, message, sensing)`` is called on the loop thread when the idle
+        cycle fails — ``sensing`` True for a :class:`SensingError` (the safe state was commanded,
+        only sensing failed) — the first time since the last hold, release or cleared fault,
+        whenever the message changes, and every 100th time."""
         self._idle_error_listeners.append(listener)
 
     @property
@@ -391,17 +408,25 @@ class LoopThread:
                 if active:
                     self._record_fault(exc)
                 else:
-                    # The safe-state cycle failed too (e.g. the device that faulted is gone):
-                    # keep the first fault, note this one, never spin or flood the listeners.
-                    message = f"{type(exc).__name__}: {exc}"
+                    # The safe-state cycle failed too (e.g. the device that faulted is gone),
+                    # or only its sensing did: keep the first fault, note this one, never spin
+                    # or flood the listeners.
+                    sensing = isinstance(exc, SensingError)
+                    cause = exc.__cause__ if sensing and exc.__cause__ is not None else exc
+                    message = f"{type(cause).__name__}: {cause}"
                     with self._lock:
-                        self._idle_errors += 1
-                        tell = message != self._last_idle_error or self._idle_errors % 100 == 1
-                        self._last_idle_error = message
-                    if tell:
+                        if sensing:
+                            self._sensing_errors += 1
+                            n, last = self._sensing_errors, self._last_sensing_error
+                            self._last_sensing_error = message
+                        else:
+                            self._idle_errors += 1
+                            n, last = self._idle_errors, self._last_idle_error
+                            self._last_idle_error = message
+                    if message != last or n % 100 == 1:
                         for listener in list(self._idle_error_listeners):
                             try:
-                                listener(self.name, message)
+                                listener(self.name, message, sensing)
                             except Exception:
                                 pass
                     if self._on_fault is not None:

@@ -82,6 +82,7 @@ class Rig(abc.ABC):
         # them can interleave with another (e.g. a run opened just after an e-stop latched).
         self._safety_lock = threading.RLock()
         self._safe_failed = False  # a safe-state command failed since the last e-stop
+        self._estop_generation = 0  # one per e-stop: a late confirmation is for its own only
         self._latched = False
         self._safe_confirmed = False
         self._estop_reason: str | None = None
@@ -147,14 +148,16 @@ class Rig(abc.ABC):
         return self.estop_settle(reason)
 
     def estop_now(self, reason: str) -> None:
-        """First phase, immediate: latch, hold the loops, actuators safe."""
-        with self._safety_lock:
-            self._latched = True
-            self._safe_confirmed = False
-            self._safe_failed = False
-            self._estop_reason = reason
-            for loop in self.loops.values():
-                loop.hold()
+        """First phase, immediate: latch, hold the loops, actuators safe. Takes no lock, so
+        nothing (a run being opened, a store round trip) can delay it; what could interleave
+        re-checks the latch after it acted (:meth:`open_run`, :meth:`clear_faults`)."""
+        self._estop_generation += 1
+        self._latched = True
+        self._safe_confirmed = False
+        self._safe_failed = False
+        self._estop_reason = reason
+        for loop in self.loops.values():
+            loop.hold()
         self.safe()
 
     def estop_settle(self, reason: str) -> int | None:
@@ -180,13 +183,17 @@ class Rig(abc.ABC):
                 "the safe state is confirmed once that cycle ends",
             )
             threading.Thread(
-                target=self._confirm_after, args=(late,), name=f"{self.name}-confirm", daemon=True
+                target=self._confirm_after,
+                args=(late, self._estop_generation),
+                name=f"{self.name}-confirm",
+                daemon=True,
             ).start()
         return ended
 
-    def _confirm_after(self, late: list[LoopThread]) -> None:
+    def _confirm_after(self, late: list[LoopThread], generation: int) -> None:
+        """Confirm e-stop ``generation`` once the ``late`` loops' cycles ended (see settle)."""
         for loop in late:
-            if not loop.wait_cycles(1, timeout=CONFIRM_WAIT_S):
+            if loop.alive and not loop.wait_cycles(1, timeout=CONFIRM_WAIT_S):
                 self.events.emit(
                     "error",
                     self.name,
@@ -194,15 +201,23 @@ class Rig(abc.ABC):
                     "the safe state is not confirmed",
                 )
                 return
-        with self._safety_lock:
-            if not self._latched:
-                return  # reset meanwhile
+        if not self._latched or generation != self._estop_generation:
+            return  # reset meanwhile, or a later e-stop confirms itself
+        try:
             self.safe()
+        except Exception as exc:
+            self.events.emit("error", self.name, f"e-stop: the safe state failed: {exc!r}")
+            return
+        if self._latched and generation == self._estop_generation:
             self._safe_confirmed = not self._safe_failed
-        if self._safe_confirmed:
-            self.events.emit("info", self.name, "e-stop: safe state confirmed")
+            if self._safe_confirmed:
+                self.events.emit("info", self.name, "e-stop: safe state confirmed")
 
-    def _on_idle_error(self, loop_name: str, message: str) -> None:
+    def _on_idle_error(self, loop_name: str, message: str, sensing: bool) -> None:
+        if sensing:  # the actuators were commanded safe; only the live view lacks a reading
+            what = f"loop {loop_name}: no reading while safe: {message}"
+            self.events.emit("warning", self.name, what)
+            return
         # The safe-state cycle failed: the actuators may not be safe, whatever was confirmed
         # (until the next e-stop: a safe state that failed once is not trusted again silently).
         self._safe_failed = True
@@ -233,15 +248,23 @@ class Rig(abc.ABC):
                 raise RigBusy(f"loop {loop.name} is in fault ({loop.fault}); clear the fault first")
 
     def clear_faults(self) -> None:
-        """Resume faulted loops (after the cause was dealt with); not while e-stop is latched."""
-        with self._safety_lock:  # an e-stop cannot land between the check and the release
+        """Resume faulted loops (after the cause was dealt with); not while e-stop is latched,
+        nor during a run (a fault ends its run; clearing would reset a run that is going)."""
+        with self._safety_lock:
             if self._latched:
                 raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
+            if self._run is not None:
+                raise RigBusy(
+                    f"run {self._run.id} is in progress on rig '{self.name}'; stop it first"
+                )
             self.on_reset()
             for loop in self.loops.values():
                 loop.clear_fault()
                 loop.release()
             self._faults.clear()
+            if self._latched:  # an e-stop landed while the loops were released: hold them again
+                for loop in self.loops.values():
+                    loop.hold()
 
     def _on_loop_fault(self, loop_name: str, message: str) -> None:
         # On the loop thread, right after LoopThread called safe() through on_fault.
@@ -273,9 +296,9 @@ class Rig(abc.ABC):
         columns: list[str],
     ) -> int:
         """Register a run with the store; RigBusy if one is already recording or the e-stop
-        latched since the caller's :meth:`require_ready` (the check and the run are atomic
-        with respect to :meth:`estop_now`)."""
-        with self._safety_lock, self._run_lock:
+        latched since the caller's :meth:`require_ready`. (An e-stop that latches while the
+        run is being registered ends it in its second phase, which waits for this lock.)"""
+        with self._run_lock:
             if self._latched:
                 raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
             if self._run is not None:

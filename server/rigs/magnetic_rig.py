@@ -31,7 +31,7 @@ from server.loops.magnetic import (
     controller_from_config,
     path_limits,
 )
-from server.loops.thread import LoopThread
+from server.loops.thread import LoopThread, SensingError
 from server.rigs.base import Rig, RigBusy
 from server.rigs.magnetic import MagneticDevices
 from server.store import RunStore
@@ -62,6 +62,8 @@ class LatchGate:
             self._drivers.set_duties(duties)
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # not set yet (a copy being built): no recursion
+            raise AttributeError(name)
         return getattr(self._drivers, name)
 
 
@@ -123,6 +125,7 @@ class MagneticRig(Rig):
         self._last_measured = np.full(3, np.nan)
         self._last_fault = False
         self._reset_pending = False
+        self._fault_latched: str | None = None  # the loop's fault, until clear_faults
         self._lock = threading.Lock()
         self.add_loop(
             LoopThread(
@@ -142,14 +145,31 @@ class MagneticRig(Rig):
         self.devices.drivers.stop()
 
     def on_reset(self) -> None:
+        if self._fault_latched is not None:
+            # An e-stop reset alone keeps a latched fault (coils at zero) until it is cleared.
+            self._commands.put(("hold_here",))
+            return
         self._reset_pending = True  # the loop thread applies it at its next cycle
         self._commands.put(("reset",))
 
+    def clear_faults(self) -> None:
+        if self.latched:  # refused as the base refuses it, before the fault is forgotten
+            raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
+        fault, self._fault_latched = self._fault_latched, None
+        try:
+            super().clear_faults()  # on_reset() now queues the loop's reset
+        except Exception:
+            self._fault_latched = fault
+            raise
+
     def require_ready(self) -> None:
         super().require_ready()
-        if self.loop.fault and not self._reset_pending:  # coils held at zero: say so
+        fault = self._fault_latched
+        if fault is None and self.loop.fault and not self._reset_pending:
+            fault = self.loop.fault_reason
+        if fault is not None:  # coils held at zero: say so
             raise RigBusy(
-                f"the control loop is in its safe state: {self.loop.fault_reason}. "
+                f"the control loop is in its safe state: {fault}. "
                 "Fix the cause, then clear the faults"
             )
 
@@ -297,6 +317,7 @@ class MagneticRig(Rig):
                 self.close_run("completed", self._summary())
                 self._recording = None
         if self.loop.fault and not self._last_fault:
+            self._fault_latched = self.loop.fault_reason
             self.record_fault("magnetic.control", f"{self.loop.fault_reason}; coils at zero")
         self._last_fault = self.loop.fault
         return self._snapshot(s)
@@ -304,7 +325,10 @@ class MagneticRig(Rig):
     def _idle(self) -> dict[str, Any]:
         """Held or faulted: coils at zero, frames still localised for the live view."""
         self.devices.drivers.stop()
-        frame = self.loop.grab()
+        try:
+            frame = self.loop.grab()
+        except Exception as exc:  # the coils are at zero; only the view has no frame
+            raise SensingError("no camera frame while safe") from exc
         pose = self.loop.localiser(frame.image)
         measured = (
             np.array([pose.position[0], pose.position[1], pose.heading])

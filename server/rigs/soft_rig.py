@@ -65,7 +65,7 @@ from server.loops.pressure import (
     PressureStatus,
     pressure_loop_params_from_config,
 )
-from server.loops.thread import LatestCell, LoopThread
+from server.loops.thread import LatestCell, LoopThread, SensingError
 from server.rigs.base import ModelUnavailable, Rig, RigBusy
 from server.rigs.soft import SoftDevices
 from server.store import RunStore
@@ -661,8 +661,9 @@ class SoftRig(Rig):
         """After opening a run: an e-stop or fault that came since the caller's checks would
         leave the run open with its plan dropped; end it and refuse instead."""
         if self._epoch != epoch:
-            why = "an e-stop or a fault came as the run started"
-            self.close_run("fault", {"fault": why})
+            outcome = "estop" if self.latched else "fault"
+            why = f"an {'e-stop' if outcome == 'estop' else 'incident'} came as the run started"
+            self.close_run(outcome, {"reason" if outcome == "estop" else "fault": why})
             raise RigBusy(f"rig 'soft': {why}; check the status and try again")
 
     def stop_run(self) -> int | None:
@@ -782,7 +783,10 @@ class SoftRig(Rig):
     def _arm_idle(self) -> dict[str, Any]:
         self.devices.motors.stop()
         now = self.devices.clock.now()
-        reading = self.devices.camera.read_pose()
+        try:
+            reading = self.devices.camera.read_pose()
+        except Exception as exc:  # the motors hold; only the view has no pose
+            raise SensingError("no pose reading while safe") from exc
         return self._snapshot(now, reading, self._pressure_status(), None)
 
     def _summary(self) -> dict[str, Any]:

@@ -135,3 +135,13 @@ def test_stop_zeroes_every_board_even_when_one_fails(board):
     with pytest.raises(serial.SerialException, match="Input/output error"):
         drivers.stop()
     assert emu.duties[0x81] == [0, 0]  # the other board was zeroed all the same
+
+
+def test_every_timeout_the_board_can_hold_reads_back(board):
+    # the read-back check compares with what was sent (0.45 s is 4 tenths, 2.55 s 26), never
+    # with a second rounding of its own that could disagree and refuse the start
+    emu, port = board
+    drivers = RoboClawCoilDrivers([RoboClaw(port, 0x80)], [(0, 1), (0, 2)])
+    for timeout_s in (0.1, 0.45, 0.65, 0.85, 2.55, 25.5):
+        drivers.arm_watchdog(timeout_s)
+        assert abs(emu.serial_timeout_tenths[0x80] / 10 - timeout_s) <= 0.05 + 1e-9

@@ -10,6 +10,7 @@ import pytest
 
 from server.estop import EStop
 from server.events import EventLog
+from server.loops.thread import SensingError
 from server.rigs.base import RigBusy
 from server.store import RunStore
 from tests.server.rig_double import CountingRig
@@ -51,9 +52,9 @@ def test_a_hung_rig_does_not_delay_the_others_safe_state(store):
     rigs = _rigs(store, events, jammed=JammedRig, good=CountingRig)
     try:
         rigs["good"].energised = True
-        out = EStop(rigs, events, phase_timeout_s=0.5).trigger("test", source="viewer")
+        out = EStop(rigs, events, phase_timeout_s=2.0).trigger("test", source="viewer")
         # the jammed rig comes first and never answered; the good one is safe all the same
-        assert out["errors"] == {"jammed": "no answer within 0.5 s"}
+        assert out["errors"] == {"jammed": "no answer to the e-stop within 2 s"}
         good = rigs["good"]
         assert good.latched and good.safe_confirmed and not good.energised
         assert good.safe_calls >= 2  # both phases made it safe
@@ -91,8 +92,11 @@ class BlockingInputRig(CountingRig):
         super().__init__(*args, **kwargs)
         self.input_ready = threading.Event()
         self.input_ready.set()
+        self.waiting = threading.Event()  # set while a cycle waits for its input
 
     def _cycle(self):
+        if not self.input_ready.is_set():
+            self.waiting.set()
         self.input_ready.wait()
         return super()._cycle()
 
@@ -111,7 +115,7 @@ def test_a_cycle_blocked_on_its_input_delays_the_confirmation_not_the_latch(stor
     try:
         assert rig.loops["cam.main"].wait_cycles(3)
         rig.input_ready.clear()  # the next read blocks
-        time.sleep(0.05)
+        assert rig.waiting.wait(5)
         rig.estop_now("test")
         rig.estop_settle("test")
         assert rig.latched and not rig.safe_confirmed  # not confirmed: a cycle is in flight
@@ -145,7 +149,101 @@ def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
         assert not rig.safe_confirmed
         logged, _ = events.since(0)
         errors = [e for e in logged if "could not be commanded" in e["message"]]
-        assert len(errors) == 1 and "no ACK" in errors[0]["message"]  # once, not every cycle
+        # told once, and again only every 100th failure (the loop runs at 200 Hz)
+        assert 1 <= len(errors) <= 1 + loop.stats().idle_errors // 100
+        assert "no ACK" in errors[0]["message"]
+        # a second e-stop with the same failure is not confirmed either, and is told again
+        rig.reset_estop()
+        rig.estop("again")
+        deadline = time.monotonic() + 5
+        while loop.stats().idle_errors == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not rig.safe_confirmed
+        logged, _ = events.since(0)
+        assert len([e for e in logged if "could not be commanded" in e["message"]]) > len(errors)
+    finally:
+        rig.stop()
+
+
+class BlindWhileSafeRig(CountingRig):
+    """Its safe state works, but its camera is gone: the idle cycle cannot sense."""
+
+    def _idle(self):
+        self.safe()
+        try:
+            raise OSError("camera delivered no frame")
+        except OSError as exc:
+            raise SensingError("no camera frame while safe") from exc
+
+
+def test_a_sensing_failure_while_safe_is_told_but_does_not_unconfirm(store):
+    events = EventLog(100)
+    rig = BlindWhileSafeRig("cam", store, events)
+    rig.start()
+    try:
+        rig.estop("test")
+        deadline = time.monotonic() + 5
+        while not events.since(0)[0] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)  # several idle cycles
+        assert rig.safe_confirmed and loop_stats(rig).idle_errors == 0
+        logged, _ = events.since(0)
+        told = [e for e in logged if "no reading while safe" in e["message"]]
+        assert told and told[0]["level"] == "warning" and "camera delivered" in told[0]["message"]
+    finally:
+        rig.stop()
+
+
+def loop_stats(rig):
+    return next(iter(rig.loops.values())).stats()
+
+
+class SlowStore:
+    """A store whose start_run waits (a round trip to a busy server)."""
+
+    def __init__(self, store):
+        self._store = store
+        self.release = threading.Event()
+        self.entered = threading.Event()
+
+    def start_run(self, **kwargs):
+        self.entered.set()
+        self.release.wait(10)
+        return self._store.start_run(**kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._store, name)
+
+
+def test_the_estop_does_not_wait_for_a_run_being_registered_and_then_ends_it(store):
+    slow = SlowStore(store)
+    rig = CountingRig("r", slow, EventLog(100))
+    rig.start()
+    try:
+        opened = {}
+        opener = threading.Thread(target=lambda: opened.setdefault("id", rig.begin_run()))
+        opener.start()
+        assert slow.entered.wait(5)  # the run is being registered ...
+        stopper = threading.Thread(target=rig.estop_now, args=("test",))
+        stopper.start()
+        stopper.join(5)
+        assert not stopper.is_alive() and rig.latched  # ... and the e-stop did not wait for it
+        slow.release.set()
+        opener.join(5)
+        rig.estop_settle("test")  # the second phase ends the run that got in
+        assert store.get_run(opened["id"])["outcome"] == "estop"
+    finally:
+        slow.release.set()
+        rig.stop()
+
+
+def test_faults_cannot_be_cleared_during_a_run(store):
+    rig = CountingRig("r", store, EventLog(100))
+    rig.start()
+    try:
+        run_id = rig.begin_run()
+        with pytest.raises(RigBusy, match=f"run {run_id} is in progress"):
+            rig.clear_faults()
     finally:
         rig.stop()
 

@@ -245,10 +245,21 @@ def test_a_lost_needle_zeroes_the_coils_is_logged_and_refuses_commands_until_cle
             target = {"x_mm": 0, "y_mm": 0, "heading_deg": 17}
             r = c.put("/api/magnetic/target", json=target, headers=auth(lease=lease))
             assert r.status_code == 409 and "without the needle" in r.json()["detail"]
+            # an e-stop and its reset do not clear it: only clearing the faults does
+            assert c.post("/api/estop", headers=auth(VIEWER)).status_code == 200
+            assert c.post("/api/estop/reset", headers=auth()).status_code == 200
+            r = c.put("/api/magnetic/target", json=target, headers=auth(lease=lease))
+            assert r.status_code == 409 and "without the needle" in r.json()["detail"]
+            assert boards.duties == {0x80: [0, 0], 0x81: [0, 0]}
             r = c.post("/api/magnetic/faults/clear", headers=auth(lease=lease))
             assert r.status_code == 200, r.text
-            assert state()["status"]["faults"] == []
-            r = c.put("/api/magnetic/target", json=target, headers=auth(lease=lease))
-            assert r.status_code == 200, r.text  # accepted; the loop retries from a clean state
+
+            def faults_logged():
+                logged = c.get("/api/events", headers=auth(VIEWER)).json()["events"]
+                return sum("fault: 5 consecutive frames" in e["message"] for e in logged)
+
+            # the loop retries from a clean state; the dish is still empty, so it faults anew
+            _wait(lambda: faults_logged() >= 2)
+            assert faults_logged() == 2
     finally:
         boards.close()

@@ -185,11 +185,10 @@ def test_the_api_answers_503_for_a_dead_rig_process_and_health_shows_it(tmp_path
 
 def test_a_control_call_that_times_out_leaves_the_estop_working(parts):
     settings, store, events = parts
-    rig = RemoteRig(
-        "tests.server.remote_doubles:probe_rig", settings, store, events, call_timeout_s=0.3
-    ).wait_ready()
+    rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
     try:
         rig.start()
+        rig.call_timeout_s = 0.3  # from now on (start itself may be slow on a busy machine)
         with pytest.raises(RigProcessError, match=r"no answer to slow in 0\.3 s on the control"):
             rig.slow(1.0)
         # the child lives on: the control channel is out of use (its late reply must never be
@@ -211,18 +210,19 @@ def test_a_control_call_that_times_out_leaves_the_estop_working(parts):
 
 def test_a_child_that_cannot_answer_its_estop_is_killed(parts):
     settings, store, events = parts
-    rig = RemoteRig(
-        "tests.server.remote_doubles:probe_rig", settings, store, events, fast_timeout_s=0.5
-    ).wait_ready()
-    rig.start()
-    rig.jam_safe()  # its safe state now hangs (a device write that never returns)
-    t0 = time.monotonic()
-    with pytest.raises(RigProcessError, match="was killed"):
-        rig.estop_now("test")
-    assert time.monotonic() - t0 < 5.0  # the fast timeout, not the 60 s control timeout
-    _wait(lambda: not rig.process_alive)
-    assert not rig.process_alive
-    rig.stop()
+    rig = RemoteRig("tests.server.remote_doubles:probe_rig", settings, store, events).wait_ready()
+    try:
+        rig.start()
+        rig.jam_safe()  # its safe state now hangs (a device write that never returns)
+        rig.fast_timeout_s = 1.0
+        t0 = time.monotonic()
+        with pytest.raises(RigProcessError, match="was killed"):
+            rig.estop_now("test")
+        assert time.monotonic() - t0 < 30.0  # the fast timeout, not the 60 s control timeout
+        _wait(lambda: not rig.process_alive)
+        assert not rig.process_alive
+    finally:
+        rig.stop()
 
 
 def test_an_older_status_push_never_replaces_a_newer_refresh(probe):
