@@ -24,6 +24,14 @@ from typing import Any
 
 ENV_PREFIX = "SOFTMAG__"
 
+# Keys that moved: a user file that still sets one is told where it went (it is refused all the
+# same, so that nobody runs with a setting silently ignored).
+MOVED_KEYS = {
+    "server.estop": "soft_control.pressure.safe_state (one setting for every safe state)",
+    "soft_sim.motors.c1.range_units": "soft.c1.motor.range_units (the arm's one motor range)",
+    "soft_sim.motors.c2.range_units": "soft.c2.motor.range_units (the arm's one motor range)",
+}
+
 
 class ConfigError(ValueError):
     """A configuration file or override that cannot be used, with the reason."""
@@ -47,6 +55,9 @@ def merge(base: Mapping[str, Any], override: Mapping[str, Any], path: str = "") 
     for key, value in override.items():
         where = f"{path}.{key}" if path else key
         if key not in out:
+            moved = next((new for old, new in MOVED_KEYS.items() if where.startswith(old)), None)
+            if moved is not None:
+                raise ConfigError(f"configuration key '{where}' has moved to {moved}")
             raise ConfigError(f"unknown configuration key '{where}'")
         if isinstance(out[key], dict) and isinstance(value, Mapping):
             out[key] = merge(out[key], value, where)

@@ -24,6 +24,13 @@ def test_unknown_key_is_refused_with_its_path():
         merge({"server": {"port": 1}}, {"server": {"prot": 2}})
 
 
+def test_a_moved_key_is_refused_with_where_it_went(tmp_path):
+    f = tmp_path / "old-lab.toml"
+    f.write_text('[server.estop]\nsoft_valves = "hold"\n')
+    with pytest.raises(ConfigError, match=r"'server\.estop' has moved to soft_control\.pressure"):
+        load_config(f, environ={})
+
+
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "nope.toml", environ={})

@@ -170,7 +170,11 @@ class Rig(abc.ABC):
         :attr:`safe_confirmed` stays False and the e-stop reports "engaging".
         """
         ended = self.close_run("estop", {"reason": reason})
-        late = [loop for loop in self.loops.values() if not loop.wait_cycles(1, SETTLE_WAIT_S)]
+        late = [
+            loop
+            for loop in self.loops.values()
+            if loop.alive and not loop.wait_cycles(1, SETTLE_WAIT_S)  # a stopped loop acts no more
+        ]
         self.safe()
         if not late:
             self._safe_confirmed = not self._safe_failed

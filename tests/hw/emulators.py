@@ -205,10 +205,10 @@ class BridgeEmulator(PtyDevice):
         self.pumps = [0, 0]
         self.vents = [1, 1]  # the firmware boots safe
         self.pressures = [101325, 101325]  # the chambers' true pressures, Pa
-        self.noise_pa = 12.0  # a live BMP280's noise; readings are sent in whole Pa
+        self.noise_pa = 2.0  # a live BMP280's noise; readings are sent to 0.01 Pa
         self.frozen = [False, False]  # a hung sensor repeats its last reading
         self._rng = random.Random(0)
-        self.sent = [101325, 101325]
+        self.sent = [101325.0, 101325.0]
         self.flags = [0, 0]
         self.safe_calls: list[int] = []
         # A reply to an earlier request, delivered just before the next one's (a late reply the
@@ -252,8 +252,8 @@ class BridgeEmulator(PtyDevice):
         elif name == "PRES?":
             for i, p in enumerate(self.pressures):
                 if not self.frozen[i]:
-                    self.sent[i] = round(p + self._rng.gauss(0.0, self.noise_pa))
-            fields = [*map(str, self.sent), *map(str, self.flags)]
+                    self.sent[i] = float(f"{p + self._rng.gauss(0.0, self.noise_pa):.2f}")
+            fields = [*(f"{p:.2f}" for p in self.sent), *map(str, self.flags)]
             return end + 1, self._say("PRES," + ",".join(fields))
         elif name == "SAFE" and len(args) == 1:
             self.pumps = [0, 0]

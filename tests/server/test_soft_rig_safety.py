@@ -159,7 +159,7 @@ def test_a_trajectory_queued_before_an_estop_does_not_start_after_the_reset(env)
                   for th in (0.1, 0.5)])  # fmt: skip
     run_id = rig.start_trajectory_run(rig._plan_for_q("t", np.zeros((2, 3)), q), "cc", {})
     rig.estop_now("test")
-    rig.close_run("estop", {})  # what estop_settle does (without waiting for live loops)
+    assert rig.estop_settle("test") == run_id  # the second phase ends the run
     rig.reset_estop()
     _cycles(rig, clock, 20)
     np.testing.assert_array_equal(_targets(dev)[0], before[0])

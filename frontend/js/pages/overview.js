@@ -77,7 +77,8 @@ function rigPanel(name, title, st, lease, role) {
     st.faults.length
       ? h("div", {},
         h("div", { class: "row", style: "margin-top:10px" }, h("h3", {}, "Faults"), h("span", { class: "spacer" }),
-          role === "operator" && !st.estop_latched
+          // a process fault (gone, or unreachable) is not cleared by a command: restart the server
+          role === "operator" && !st.estop_latched && st.faults.some((f) => f.loop !== "process")
             ? h("button", { type: "button", id: `clear-faults-${name}`,
               title: "resume the loops once the cause is fixed (takes the rig's lease)",
               onclick: (ev) => clearFaults(name, ev.currentTarget) }, "Clear faults")
