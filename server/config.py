@@ -55,7 +55,10 @@ def merge(base: Mapping[str, Any], override: Mapping[str, Any], path: str = "") 
     for key, value in override.items():
         where = f"{path}.{key}" if path else key
         if key not in out:
-            moved = next((new for old, new in MOVED_KEYS.items() if where.startswith(old)), None)
+            moved = next(
+                (new for old, new in MOVED_KEYS.items() if f"{where}.".startswith(f"{old}.")),
+                None,
+            )
             if moved is not None:
                 raise ConfigError(f"configuration key '{where}' has moved to {moved}")
             raise ConfigError(f"unknown configuration key '{where}'")

@@ -29,6 +29,9 @@ def test_a_moved_key_is_refused_with_where_it_went(tmp_path):
     f.write_text('[server.estop]\nsoft_valves = "hold"\n')
     with pytest.raises(ConfigError, match=r"'server\.estop' has moved to soft_control\.pressure"):
         load_config(f, environ={})
+    f.write_text("[server]\nestop_timeout = 3\n")  # a typo is a typo, not a moved key
+    with pytest.raises(ConfigError, match=r"unknown configuration key 'server\.estop_timeout'"):
+        load_config(f, environ={})
 
 
 def test_missing_file_is_a_clear_error(tmp_path):

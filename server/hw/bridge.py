@@ -15,12 +15,12 @@ protocol is ours, ASCII lines in the NMEA style so a human can read a capture:
 | ``PRES?`` | ``PRES,p1,p2,f1,f2`` (Pa absolute, 2 decimals; flag 0 ok, 1 range limit, 2 failed) |
 | ``SAFE,v`` (pumps off; valves vented if v=1, closed to hold if 0) | ``OK`` |
 
-Pressures are each sensor's newest conversion, compensated to 0.01 Pa (the BMP280's 64-bit
-compensation gives 1/256 Pa): the firmware runs both sensors in normal mode faster than the host
-reads them (×2 pressure oversampling, 0.5 ms standby: ≈ 130 Hz, ≈ 1.3–2.6 Pa RMS noise), so two
-replies in a row are never the same conversion. The host takes a reading repeated bit for bit as
-a hung sensor (``soft_control.toml`` ``stale_cycles``); at this resolution a live sensor repeats
-with p ≈ 0.002 per reading.
+Pressures are each sensor's newest conversion, compensated and sent to 0.01 Pa (the BMP280's
+64-bit compensation gives 1/256 Pa; its ADC step at ×2 oversampling is 1.31 Pa). The firmware
+runs both sensors in normal mode at about 125 Hz (×2 pressure oversampling, 0.5 ms standby), so a
+100 Hz host mostly reads a new conversion. The host takes a reading repeated bit for bit for
+``soft_control.toml`` ``stale_cycles`` reads as a hung sensor; a live one repeats often (see
+there), which that count allows for.
 
 Any refused line is answered ``ERR,<reason>``. The firmware's own watchdog makes ``SAFE,1`` if no
 line arrives for 500 ms, so a dead host cannot leave a pump running.

@@ -461,7 +461,8 @@ class LoopThread:
                     next_t += missed * period
 
     def _record_fault(self, exc: BaseException) -> None:
-        message = f"{type(exc).__name__}: {exc}"
+        cause = exc.__cause__ if isinstance(exc, SensingError) and exc.__cause__ else exc
+        message = f"{type(cause).__name__}: {cause}"
         with self._lock:
             self._fault = message
             self._fault_trace = traceback.format_exc()

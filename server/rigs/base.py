@@ -78,8 +78,9 @@ class Rig(abc.ABC):
         self.loops: dict[str, LoopThread] = {}
         self._run: ActiveRun | None = None
         self._run_lock = threading.RLock()
-        # Held by the e-stop's latch, its reset, clearing faults and opening a run, so none of
-        # them can interleave with another (e.g. a run opened just after an e-stop latched).
+        # Held by an e-stop's reset, clearing faults and a late confirmation, so none of them
+        # interleaves with another. The e-stop itself never waits for it: what could race with
+        # the latch re-checks it afterwards (see clear_faults, open_run).
         self._safety_lock = threading.RLock()
         self._safe_failed = False  # a safe-state command failed since the last e-stop
         self._estop_generation = 0  # one per e-stop: a late confirmation is for its own only
@@ -205,17 +206,17 @@ class Rig(abc.ABC):
                     "the safe state is not confirmed",
                 )
                 return
-        if not self._latched or generation != self._estop_generation:
-            return  # reset meanwhile, or a later e-stop confirms itself
-        try:
-            self.safe()
-        except Exception as exc:
-            self.events.emit("error", self.name, f"e-stop: the safe state failed: {exc!r}")
-            return
-        if self._latched and generation == self._estop_generation:
+        with self._safety_lock:  # a reset cannot land between the check and the safe state
+            if not self._latched or generation != self._estop_generation:
+                return  # reset meanwhile, or a later e-stop confirms itself
+            try:
+                self.safe()
+            except Exception as exc:
+                self.events.emit("error", self.name, f"e-stop: the safe state failed: {exc!r}")
+                return
             self._safe_confirmed = not self._safe_failed
-            if self._safe_confirmed:
-                self.events.emit("info", self.name, "e-stop: safe state confirmed")
+        if self._safe_confirmed:
+            self.events.emit("info", self.name, "e-stop: safe state confirmed")
 
     def _on_idle_error(self, loop_name: str, message: str, sensing: bool) -> None:
         if sensing:  # the actuators were commanded safe; only the live view lacks a reading
@@ -255,6 +256,7 @@ class Rig(abc.ABC):
         """Resume faulted loops (after the cause was dealt with); not while e-stop is latched,
         nor during a run (a fault ends its run; clearing would reset a run that is going)."""
         with self._safety_lock:
+            generation = self._estop_generation
             if self._latched:
                 raise RigBusy(f"e-stop is latched on rig '{self.name}'; reset it first")
             if self._run is not None:
@@ -266,9 +268,19 @@ class Rig(abc.ABC):
                 loop.clear_fault()
                 loop.release()
             self._faults.clear()
-            if self._latched:  # an e-stop landed while the loops were released: hold them again
+            if self._estop_generation != generation:
+                # An e-stop came while the loops were being released (and may already have
+                # confirmed its safe state): hold them again, make safe, confirm afresh.
+                self._safe_confirmed = False
                 for loop in self.loops.values():
                     loop.hold()
+                self.safe()
+                threading.Thread(
+                    target=self._confirm_after,
+                    args=(list(self.loops.values()), self._estop_generation),
+                    name=f"{self.name}-confirm",
+                    daemon=True,
+                ).start()
 
     def _on_loop_fault(self, loop_name: str, message: str) -> None:
         # On the loop thread, right after LoopThread called safe() through on_fault.

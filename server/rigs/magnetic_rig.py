@@ -279,15 +279,16 @@ class MagneticRig(Rig):
                 self.loop.set_target(cmd[1])
             elif kind == "path":
                 _, run_id, path, model = cmd
+                run = self.active_run
+                if run is None or run.id != run_id:
+                    continue  # its run ended (an e-stop, a stop) before the loop took it
                 self.loop.model = self.models[model]
                 self.loop.controller = self.controllers[model]
                 self.loop.reset()
                 self.loop.set_path(path)
-                run = self.active_run
-                if run is not None and run.id == run_id:
-                    self._recording = run_id
-                    self._path_name = path.name
-                    self._acc[:] = 0.0
+                self._recording = run_id
+                self._path_name = path.name
+                self._acc[:] = 0.0
             elif kind in ("hold_here", "reset"):
                 if kind == "reset":
                     self.loop.reset()

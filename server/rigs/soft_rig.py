@@ -306,7 +306,7 @@ class SoftRig(Rig):
         super()._on_loop_fault(loop_name, message)
 
     def clear_faults(self) -> None:
-        with self._safety_lock:  # the base's: no e-stop between the check and the release
+        with self._safety_lock:  # the base's (it re-holds if an e-stop came meanwhile)
             super().clear_faults()  # refuses while latched; on_reset; loops resumed
             self._fault_reason = None
 

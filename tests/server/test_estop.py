@@ -141,7 +141,9 @@ def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
         rig.estop("test")
         loop = rig.loops["coils.main"]
         deadline = time.monotonic() + 5
-        while loop.stats().idle_errors == 0 and time.monotonic() < deadline:
+        while rig.safe_confirmed or loop.stats().idle_errors == 0:
+            if time.monotonic() > deadline:
+                break
             time.sleep(0.01)
         st = loop.stats()
         assert st.idle_errors >= 1
@@ -156,7 +158,9 @@ def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
         rig.reset_estop()
         rig.estop("again")
         deadline = time.monotonic() + 5
-        while loop.stats().idle_errors == 0 and time.monotonic() < deadline:
+        while rig.safe_confirmed or loop.stats().idle_errors == 0:
+            if time.monotonic() > deadline:
+                break
             time.sleep(0.01)
         assert not rig.safe_confirmed
         logged, _ = events.since(0)
@@ -287,3 +291,54 @@ def test_the_latch_gate_zeroes_any_duty_command_while_latched():
     gate.set_duties([1, 2, 3, 4])  # a late cycle's command after the e-stop
     assert drivers.calls == [("set", [1, 2, 3, 4]), ("stop",)]
     assert gate.n_channels == 4  # everything else passes through
+
+
+class EStopDuringClear(CountingRig):
+    """An e-stop lands (and confirms) while clear_faults is between its latch check and the
+    loops' release: what a control call and a fast-channel e-stop can do in a rig process."""
+
+    inject = True
+
+    def on_reset(self):
+        if self.inject:
+            self.inject = False
+            self.estop("during clear")
+            assert self.safe_confirmed  # confirmed before the release below
+
+
+def test_an_estop_landing_while_faults_are_cleared_keeps_the_rig_held(store):
+    events = EventLog(100)
+    rig = EStopDuringClear("r", store, events)
+    rig.start()
+    try:
+        rig.clear_faults()
+        loop = rig.loops["r.main"]
+        assert rig.latched and loop.held  # held again after the release
+        deadline = time.monotonic() + 5
+        while not rig.safe_confirmed and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rig.safe_confirmed  # confirmed afresh, after the loops were held again
+        assert not rig.energised
+        with pytest.raises(RigBusy, match="e-stop is latched"):
+            rig.require_ready()
+    finally:
+        rig.stop()
+
+
+def test_a_path_whose_run_ended_before_the_loop_took_it_is_dropped(tmp_path, store):
+    from controllers.magnetic.paths import standard_path
+    from server.rigs.registry import build_magnetic
+    from tests.server.rig_double import make_settings
+
+    s = make_settings(tmp_path)
+    s = s.model_copy(
+        update={"rigs": s.rigs.model_copy(update={"rig_process": False, "twin_process": False})}
+    )
+    rig = build_magnetic(s, store, EventLog(100))  # not started: commands applied by hand
+    try:
+        path = standard_path("P1", s.config["magnetic_control"]["paths"], rig.limits)
+        rig._commands.put(("path", 12345, path, rig.model_name))  # run 12345 is not active
+        rig._apply_commands()
+        assert rig._recording is None and rig.loop._path is None
+    finally:
+        rig.stop()
