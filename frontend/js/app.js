@@ -124,10 +124,12 @@ class Console {
         st.active_run ? " ● run" : ""}`;
       badge.className = `badge ${st.estop_latched || faulted ? "bad" : "ok"}`;
     }
-    this.setLatched(health.estop.latched, health.estop);
+    this.setLatched(health.estop.latched || health.estop.engaging, health.estop);
     for (const fn of this.healthListeners) fn(health);
   }
 
+  // Pressed is latched for the console (commands disabled, reset offered), whether or not every
+  // rig has confirmed its safe state yet: "engaging" names the rigs still unconfirmed.
   setLatched(latched, estop) {
     const changed = latched !== this.latched;
     this.latched = latched;
@@ -135,8 +137,12 @@ class Console {
     banner.hidden = !latched;
     if (latched) {
       const since = estop && estop.since_unix_s ? new Date(estop.since_unix_s * 1000).toLocaleTimeString() : "";
-      banner.textContent = `E-STOP LATCHED${estop && estop.reason ? ` — ${estop.reason}` : ""}${
-        since ? ` (since ${since})` : ""}. Both rigs are in their safe state; commands are disabled until reset.`;
+      const head = `${estop && estop.reason ? ` — ${estop.reason}` : ""}${since ? ` (since ${since})` : ""}`;
+      const unconfirmed = Object.entries((estop && estop.rigs_safe) || {}).filter(([, ok]) => !ok).map(([r]) => r);
+      banner.textContent = estop && estop.engaging
+        ? `E-STOP PRESSED${head}. Safe state not yet confirmed by: ${unconfirmed.join(", ") || "—"} `
+          + "(see the overview and the event log); commands are disabled until reset."
+        : `E-STOP LATCHED${head}. Both rigs are in their safe state; commands are disabled until reset.`;
     }
     document.body.classList.toggle("estopped", latched);
     const reset = document.getElementById("estop-reset");
@@ -165,7 +171,7 @@ class Console {
   async estop() {
     try {
       const out = await api.post("/estop", { reason: "console e-stop" });
-      this.setLatched(out.latched, out);
+      this.setLatched(out.latched || out.engaging, out);
       this.pollHealth();
     } catch (err) {
       toast(`E-stop refused: ${err.detail || err.message}`);

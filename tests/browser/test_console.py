@@ -100,6 +100,29 @@ def test_a_rigs_faults_show_with_a_button_that_clears_them(console, server):
     expect(page.locator("#ov-magnetic [data-rig-state]")).to_have_text("ready")
 
 
+def test_a_pressed_estop_not_yet_confirmed_locks_the_console_and_says_who(console, server):
+    page = console.page
+    console.goto("overview")
+
+    def engaging(route):  # the real health, as while a rig has not confirmed its safe state
+        health = route.fetch().json()
+        health["estop"].update(
+            latched=False, engaging=True, reason="test", since_unix_s=time.time(),
+            rigs_safe={"magnetic": False, "soft": True},
+        )  # fmt: skip
+        route.fulfill(json=health)
+
+    page.route("**/api/health", engaging)
+    try:
+        banner = page.locator("#estop-banner")
+        expect(banner).to_contain_text("E-STOP PRESSED")
+        expect(banner).to_contain_text("not yet confirmed by: magnetic")
+        expect(page.locator("#estop-reset")).to_be_visible()  # the operator can reset it
+    finally:
+        page.unroute("**/api/health")
+    expect(page.locator("#estop-banner")).to_be_hidden()
+
+
 def test_drawn_path_runs_with_the_fea_model(console, server):
     page = console.page
     console.goto("magnetic")
