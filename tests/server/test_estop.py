@@ -33,6 +33,13 @@ class ResetRefusingRig(CountingRig):
         raise RuntimeError("its process is not running")
 
 
+def _wait(predicate, timeout_s=5.0):
+    """Poll until ``predicate()`` holds (the asserts after it say what must be true)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 @pytest.fixture
 def store(tmp_path):
     s = RunStore(tmp_path / "runs.db", flush_interval_s=0.05)
@@ -122,9 +129,7 @@ def test_a_cycle_blocked_on_its_input_delays_the_confirmation_not_the_latch(stor
         logged, _ = events.since(0)
         assert any("still in a cycle begun before it" in e["message"] for e in logged)
         rig.input_ready.set()  # the read returns; that cycle commands once more, then it idles
-        deadline = time.monotonic() + 5
-        while not rig.safe_confirmed and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _wait(lambda: rig.safe_confirmed)
         assert rig.safe_confirmed and not rig.energised  # made safe after that last cycle
         logged, _ = events.since(0)
         assert logged[-1]["message"] == "e-stop: safe state confirmed"
@@ -140,11 +145,7 @@ def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
     try:
         rig.estop("test")
         loop = rig.loops["coils.main"]
-        deadline = time.monotonic() + 5
-        while rig.safe_confirmed or loop.stats().idle_errors == 0:
-            if time.monotonic() > deadline:
-                break
-            time.sleep(0.01)
+        _wait(lambda: not rig.safe_confirmed and loop.stats().idle_errors > 0)
         st = loop.stats()
         assert st.idle_errors >= 1
         assert st.idle_error == "OSError: RoboClaw 0x80: no ACK to command 34"
@@ -157,11 +158,7 @@ def test_a_failing_safe_state_is_reported_and_unconfirms_the_estop(store):
         # a second e-stop with the same failure is not confirmed either, and is told again
         rig.reset_estop()
         rig.estop("again")
-        deadline = time.monotonic() + 5
-        while rig.safe_confirmed or loop.stats().idle_errors == 0:
-            if time.monotonic() > deadline:
-                break
-            time.sleep(0.01)
+        _wait(lambda: not rig.safe_confirmed and loop.stats().idle_errors > 0)
         assert not rig.safe_confirmed
         logged, _ = events.since(0)
         assert len([e for e in logged if "could not be commanded" in e["message"]]) > len(errors)
@@ -186,9 +183,7 @@ def test_a_sensing_failure_while_safe_is_told_but_does_not_unconfirm(store):
     rig.start()
     try:
         rig.estop("test")
-        deadline = time.monotonic() + 5
-        while not events.since(0)[0] and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _wait(lambda: events.since(0)[0])
         time.sleep(0.1)  # several idle cycles
         assert rig.safe_confirmed and loop_stats(rig).idle_errors == 0
         logged, _ = events.since(0)
@@ -314,9 +309,7 @@ def test_an_estop_landing_while_faults_are_cleared_keeps_the_rig_held(store):
         rig.clear_faults()
         loop = rig.loops["r.main"]
         assert rig.latched and loop.held  # held again after the release
-        deadline = time.monotonic() + 5
-        while not rig.safe_confirmed and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _wait(lambda: rig.safe_confirmed)
         assert rig.safe_confirmed  # confirmed afresh, after the loops were held again
         assert not rig.energised
         with pytest.raises(RigBusy, match="e-stop is latched"):

@@ -160,6 +160,20 @@ def _wait(predicate, timeout_s=5.0):
         time.sleep(0.01)
 
 
+def _energise(c, boards):
+    """Take the lease and set a target 5 mm from the replayed needle: the PID asks for force,
+    the boards receive non-zero duties. Returns the lease."""
+    lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
+    r = c.put(
+        "/api/magnetic/target",
+        json={"x_mm": 0, "y_mm": 0, "heading_deg": 17},
+        headers=auth(lease=lease),
+    )
+    assert r.status_code == 200, r.text
+    _wait(lambda: any(d for v in boards.duties.values() for d in v))
+    return lease
+
+
 def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_path):
     boards = RoboClawEmulator()
     try:
@@ -173,15 +187,7 @@ def test_magnetic_rig_in_hw_mode_drives_the_roboclaws_and_estop_zeroes_them(tmp_
             # the recording's needle, localised from the replayed frames; no twin behind it
             assert st["found"] and st["true"] is None
             assert abs(st["measured"]["x_mm"] - 5.0) < 0.5 and abs(st["measured"]["y_mm"]) < 0.5
-            lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
-            r = c.put(
-                "/api/magnetic/target",
-                json={"x_mm": 0, "y_mm": 0, "heading_deg": 17},
-                headers=auth(lease=lease),
-            )
-            assert r.status_code == 200, r.text
-            # 5 mm off target: the PID asks for force, the boards receive non-zero duties
-            _wait(lambda: any(d for v in boards.duties.values() for d in v))
+            _energise(c, boards)
             duties = [d for a in (0x80, 0x81) for d in boards.duties[a]]
             assert any(duties), duties
             st = c.get("/api/magnetic/state", headers=auth(VIEWER)).json()["state"]
@@ -206,14 +212,7 @@ def test_a_killed_magnetic_rig_process_leaves_the_coils_to_the_boards_watchdog(t
         app = _magnetic_hw_app(tmp_path, boards)
         with TestClient(app) as c:
             rig = app.state.runtime.rigs["magnetic"]
-            lease = c.post("/api/leases/magnetic", headers=auth()).json()["lease_id"]
-            r = c.put(
-                "/api/magnetic/target",
-                json={"x_mm": 0, "y_mm": 0, "heading_deg": 17},
-                headers=auth(lease=lease),
-            )
-            assert r.status_code == 200, r.text
-            _wait(lambda: any(d for v in boards.duties.values() for d in v))
+            _energise(c, boards)
             assert any(d for v in boards.duties.values() for d in v)  # coils energised
             os.kill(rig.pid, signal.SIGKILL)  # nothing on the host can zero them now
             t_kill = time.monotonic()
